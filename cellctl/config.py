@@ -1,0 +1,352 @@
+"""Cell configuration: one validated `CellConfig` loaded from YAML.
+
+Errors name the file, the line where YAML has one, the dotted field path and the
+reason, so `cellctl config check` can print every problem at once.
+
+Environment overrides: any variable ``CELLCTL__A__B=value`` sets field ``a.b``
+before validation (the value is parsed as YAML, so numbers and lists work).
+Secrets (API tokens) and the bind host/port are meant to come from there, e.g.
+``CELLCTL__API__PORT=8081`` or ``CELLCTL__API__TOKENS__MES=...``.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+ENV_PREFIX = "CELLCTL__"
+REPO_ROOT = Path(__file__).resolve().parent.parent
+DEFAULT_CONFIG = REPO_ROOT / "config" / "sim.yaml"
+
+PositiveFloat = Annotated[float, Field(gt=0)]
+NonNegFloat = Annotated[float, Field(ge=0)]
+Vec2 = Annotated[list[float], Field(min_length=2, max_length=2)]
+Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
+PosVec3 = Annotated[list[PositiveFloat], Field(min_length=3, max_length=3)]
+PosVec2 = Annotated[list[PositiveFloat], Field(min_length=2, max_length=2)]
+
+
+class ConfigError(Exception):
+    """A configuration that cannot be used; `problems` lists (location, message)."""
+
+    def __init__(self, source: str, problems: list[tuple[str, str]]):
+        self.source = source
+        self.problems = problems
+        lines = [f"{source}: {loc}: {msg}" if loc else f"{source}: {msg}" for loc, msg in problems]
+        super().__init__("\n".join(lines))
+
+
+class _Strict(BaseModel):
+    # A typo in a field name is an error, not a silently ignored setting.
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class CellIdentity(_Strict):
+    line: str = Field("line1", pattern=r"^[A-Za-z0-9_-]+$")
+    name: str = Field("cell1", pattern=r"^[A-Za-z0-9_-]+$")
+
+
+class LinkParams(_Strict):
+    length_m: PositiveFloat
+    mass_kg: PositiveFloat
+    com_m: NonNegFloat  # distance of the link's centre of mass from its proximal joint
+    inertia_kgm2: NonNegFloat  # about the vertical axis through the centre of mass
+
+    @model_validator(mode="after")
+    def _com_on_link(self) -> LinkParams:
+        if self.com_m > self.length_m:
+            raise ValueError(f"com_m ({self.com_m}) lies beyond length_m ({self.length_m})")
+        return self
+
+
+class RobotConfig(_Strict):
+    """3-axis SCARA: shoulder and elbow revolute about the vertical, prismatic Z."""
+
+    kind: Literal["scara3"] = "scara3"
+    base_xy_m: Vec2 = [0.0, 0.0]
+    link1: LinkParams
+    link2: LinkParams
+    z_mass_kg: PositiveFloat  # quill + gripper, carried at the end of link 2 and lifted by Z
+    z_inertia_kgm2: NonNegFloat = 0.0
+    z_range_m: Vec2 = [0.0, 0.05]
+    gravity_m_s2: float = 9.81
+    tau_max: PosVec3  # N·m, N·m, N
+    elbow: Literal["left", "right"] = "right"  # IK branch used to place the arm
+
+
+class CameraIntrinsics(_Strict):
+    fx_px: PositiveFloat
+    fy_px: PositiveFloat
+    cx_px: float
+    cy_px: float
+
+
+class CameraPose(_Strict):
+    """Camera frame in the world: position and roll-pitch-yaw (x-y-z fixed axes)."""
+
+    position_m: Vec3
+    rpy_rad: Vec3
+
+
+class CameraConfig(_Strict):
+    width_px: Annotated[int, Field(gt=0)] = 1280
+    height_px: Annotated[int, Field(gt=0)] = 1024
+    fps: PositiveFloat = 60.0
+    latency_s: NonNegFloat = 0.015
+    pixel_format: Literal["BayerBG8", "BayerRG8", "BayerGB8", "BayerGR8", "BGR8", "Mono8"] = (
+        "BayerBG8"
+    )
+    intrinsics: CameraIntrinsics
+    pose: CameraPose
+
+
+class GripperLogicConfig(_Strict):
+    """The gripper command the paper leaves implicit (see cellctl.control.grip)."""
+
+    close_time_s: NonNegFloat = 0.04  # solenoid valve + jaw travel
+    open_time_s: NonNegFloat = 0.04
+    rest_speed_px_s: PositiveFloat = 150.0  # "nearly at rest" before closing
+    close_radius_px: PositiveFloat = 6.0  # close only this near the tip (≤ κ_I·δ_I)
+    seat_tol_px: PositiveFloat = 4.0  # release when the held wire is this near its groove
+    lost_window_s: NonNegFloat = 0.05  # w_i must stay < 0.5 this long to call the wire lost
+    escape_window_s: NonNegFloat = 0.03  # a_j must stay > 0.5 this long to call it escaped
+
+
+class ControllerConfig(_Strict):
+    """Parameters of eqs. 3–14. Defaults are the paper's experiment section where it
+    gives them (δ, κ, α of the paper preset) and our tuned gains otherwise."""
+
+    preset: Literal["tuned", "paper"] = "tuned"
+    delta_I_px: PositiveFloat = 15.0
+    delta_II_px: PositiveFloat = 30.0
+    kappa_I: Annotated[float, Field(gt=0, lt=1)] = 0.7
+    kappa_II: Annotated[float, Field(gt=0, lt=1)] = 0.7
+    alpha_per_s: PositiveFloat | None = None  # None: the preset's value
+    K_s: PosVec3 | None = None  # N·m·s/rad, N·m·s/rad, N·s/m
+    K_p: PosVec2 | None = None  # N·m·rad/px² (torque = Jᵀ K_p Δx)
+    k_g: NonNegFloat | None = None  # N·m, switching gain of the sgn term
+    sgn_boundary: PositiveFloat = 0.02  # rad/s: sgn(s) is smoothed inside this band
+    v_max_px_s: PositiveFloat | None = None  # limit on the commanded image speed α·|Δx|
+    accel_filter_s: PositiveFloat = 0.004  # time constant of the filtered ẍ_o
+    wire_vel_filter_s: PositiveFloat = 0.02  # time constant of the filtered ẋ_i
+    xo_accel_max_px_s2: PositiveFloat = 2.0e5
+    z_work_m: float = 0.002  # prismatic axis working height, held by the null-space term
+    k_null_per_s: PositiveFloat = 20.0
+    home_px: Vec2 = [820.0, 620.0]  # x_r of eq. 8
+    grip: GripperLogicConfig = GripperLogicConfig()
+
+    @model_validator(mode="after")
+    def _close_radius_inside_grasp_region(self) -> ControllerConfig:
+        if self.grip.close_radius_px > self.kappa_I * self.delta_I_px:
+            raise ValueError(
+                f"grip.close_radius_px ({self.grip.close_radius_px}) must not exceed "
+                f"kappa_I*delta_I_px ({self.kappa_I * self.delta_I_px:g}), where w_i = 1"
+            )
+        if self.grip.seat_tol_px > self.kappa_II * self.delta_II_px:
+            raise ValueError(
+                f"grip.seat_tol_px ({self.grip.seat_tol_px}) must not exceed "
+                f"kappa_II*delta_II_px ({self.kappa_II * self.delta_II_px:g}), where a_i = 0"
+            )
+        return self
+
+
+class LoopConfig(_Strict):
+    rate_hz: PositiveFloat = 1000.0
+    max_missed_in_row: Annotated[int, Field(ge=1)] = 20
+    sched_fifo_priority: Annotated[int, Field(ge=0, le=99)] = 80
+
+
+class ApiConfig(_Strict):
+    host: str = "127.0.0.1"
+    port: Annotated[int, Field(ge=1, le=65535)] = 8080
+    # Role → bearer token. Set them from the environment, never in a committed file.
+    tokens: dict[Literal["mes", "solder", "operator", "viewer"], str] = {}
+
+
+class ZenohConfig(_Strict):
+    mode: Literal["peer", "client"] = "peer"
+    listen: list[str] = ["tcp/127.0.0.1:7447"]
+    connect: list[str] = []
+    multicast_scouting: bool = False
+
+
+class SimConfig(_Strict):
+    """The simulated cell's deviations from the nominal model (issue 3 builds the world)."""
+
+    param_error: Annotated[float, Field(ge=0, lt=0.5)] = 0.03
+    seed: int = 0
+
+
+class CellConfig(_Strict):
+    schema_version: Literal[1] = 1
+    cell: CellIdentity = CellIdentity()
+    robot: RobotConfig
+    camera: CameraConfig
+    controller: ControllerConfig = ControllerConfig()
+    recipe: str = "usb4"
+    recipes_dir: str = "recipes"  # relative to the config file's folder
+    loop: LoopConfig = LoopConfig()
+    api: ApiConfig = ApiConfig()
+    zenoh: ZenohConfig = ZenohConfig()
+    sim: SimConfig = SimConfig()
+    drivers: dict[str, dict[str, Any]] = {}
+
+    # Not part of the file: where it was loaded from, to resolve relative paths.
+    source_dir: str = Field(default=".", exclude=True)
+
+    def recipe_path(self, name: str | None = None) -> Path:
+        return Path(self.source_dir) / self.recipes_dir / f"{name or self.recipe}.yaml"
+
+    def load_recipe(self, name: str | None = None) -> Recipe:
+        return load_recipe(self.recipe_path(name))
+
+
+# ---------------------------------------------------------------- recipes
+
+class WireSpec(_Strict):
+    color: str = Field(pattern=r"^[a-z][a-z0-9_-]*$")
+    groove_px: Vec2  # x_di of the paper, image pixels
+    display_rgb: Annotated[list[Annotated[int, Field(ge=0, le=255)]], Field(
+        min_length=3, max_length=3)] | None = None
+
+
+class Recipe(_Strict):
+    """A cable type: the colour code (priority order of eq. 8) and the groove map."""
+
+    name: str
+    description: str = ""
+    wires: Annotated[list[WireSpec], Field(min_length=1, max_length=32)]
+
+    @model_validator(mode="after")
+    def _unique(self) -> Recipe:
+        colors = [w.color for w in self.wires]
+        dup = {c for c in colors if colors.count(c) > 1}
+        if dup:
+            raise ValueError(f"wire colours repeat: {sorted(dup)}")
+        return self
+
+    @property
+    def colors(self) -> list[str]:
+        return [w.color for w in self.wires]
+
+
+# ---------------------------------------------------------------- loading
+
+def _line_map(node: yaml.Node, prefix: tuple = ()) -> dict[tuple, int]:
+    """Dotted path → 1-based line of every node in a composed YAML document."""
+    lines: dict[tuple, int] = {prefix: node.start_mark.line + 1}
+    if isinstance(node, yaml.MappingNode):
+        for key, value in node.value:
+            lines[(*prefix, key.value)] = key.start_mark.line + 1
+            lines.update(_line_map(value, (*prefix, key.value)))
+    elif isinstance(node, yaml.SequenceNode):
+        for i, item in enumerate(node.value):
+            lines.update(_line_map(item, (*prefix, i)))
+    return lines
+
+
+def _read_yaml(path: Path) -> tuple[Any, dict[tuple, int]]:
+    src = str(path)
+    try:
+        text = path.read_text()
+    except OSError as e:
+        raise ConfigError(src, [("", f"cannot read: {e.strerror or e}")]) from None
+    try:
+        node = yaml.compose(text, Loader=yaml.SafeLoader)
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        reason = getattr(e, "problem", None) or str(e)
+        raise ConfigError(src, [(where, f"YAML syntax: {reason}")]) from None
+    return data, (_line_map(node) if node is not None else {})
+
+
+def _apply_env(data: dict, environ: dict[str, str]) -> dict[tuple, str]:
+    """Set CELLCTL__A__B overrides into `data`; returns path → variable name."""
+    origin: dict[tuple, str] = {}
+    for var in sorted(environ):
+        if not var.startswith(ENV_PREFIX):
+            continue
+        path = tuple(p.lower() for p in var[len(ENV_PREFIX):].split("__") if p)
+        if not path:
+            continue
+        try:
+            value = yaml.safe_load(environ[var])
+        except yaml.YAMLError:
+            value = environ[var]
+        cursor = data
+        for key in path[:-1]:
+            nxt = cursor.get(key)
+            if not isinstance(nxt, dict):
+                nxt = {}
+                cursor[key] = nxt
+            cursor = nxt
+        cursor[path[-1]] = value
+        origin[path] = var
+    return origin
+
+
+def _format_errors(err: ValidationError, lines: dict[tuple, int],
+                   env: dict[tuple, str]) -> list[tuple[str, str]]:
+    problems = []
+    for e in err.errors():
+        loc = tuple(str(p) if not isinstance(p, int) else p for p in e["loc"])
+        # Pydantic puts the model name of a model-level validator in loc; drop such tails.
+        dotted = ".".join(str(p) for p in loc) or "(top level)"
+        where = dotted
+        for k in range(len(loc), -1, -1):
+            if loc[:k] in env:
+                where = f"{dotted} (from environment {env[loc[:k]]})"
+                break
+            if loc[:k] in lines and k > 0:
+                where = f"line {lines[loc[:k]]}: {dotted}"
+                break
+        msg = e["msg"].removeprefix("Value error, ")
+        if e["type"] not in ("missing", "extra_forbidden") and "input" in e:
+            shown = repr(e["input"])
+            if len(shown) <= 60:
+                msg += f" (got {shown})"
+        if e["type"] == "extra_forbidden":
+            msg = "unknown field (check the spelling)"
+        problems.append((where, msg))
+    return problems
+
+
+def load_config(path: str | os.PathLike | None = None,
+                environ: dict[str, str] | None = None) -> CellConfig:
+    """Load and validate a cell configuration; raises ConfigError naming every problem."""
+    p = Path(path) if path is not None else DEFAULT_CONFIG
+    data, lines = _read_yaml(p)
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(str(p), [("", "the top level must be a mapping of fields")])
+    env = _apply_env(data, dict(os.environ if environ is None else environ))
+    data["source_dir"] = str(p.resolve().parent)
+    try:
+        cfg = CellConfig.model_validate(data)
+    except ValidationError as e:
+        raise ConfigError(str(p), _format_errors(e, lines, env)) from None
+    # The recipe is part of a usable config: check it now, not at the first cable.
+    rp = cfg.recipe_path()
+    if not rp.is_file():
+        raise ConfigError(str(p), [(f"line {lines.get(('recipe',), '?')}: recipe",
+                                    f"no recipe file {rp}")])
+    load_recipe(rp)
+    return cfg
+
+
+def load_recipe(path: str | os.PathLike) -> Recipe:
+    p = Path(path)
+    data, lines = _read_yaml(p)
+    if not isinstance(data, dict):
+        raise ConfigError(str(p), [("", "a recipe must be a mapping with 'name' and 'wires'")])
+    try:
+        return Recipe.model_validate(data)
+    except ValidationError as e:
+        raise ConfigError(str(p), _format_errors(e, lines, {})) from None

@@ -1,0 +1,245 @@
+"""TwoLevelController: the paper's controller as a library (DESIGN.md 3.4).
+
+One `step()` is one 1 kHz cycle: read (q, q̇, wire tips, gripper state) → eqs. (3)–(12)
+→ gripper sequencing → output stage. The hot path is plain float arithmetic on
+preallocated state: `out` is the same object every step, overwritten in place
+(take `out.copy()` to keep one).
+
+Derivatives the paper's terms do not give in closed form are filtered:
+- ẋ_i, the wire velocities, when the caller does not pass them (`wires_vel_px`):
+  a first-order filtered difference with time constant `wire_vel_filter_s`.
+- ẍ_o, needed by q̈_r: the filtered difference of the analytic ẋ_o
+  (`accel_filter_s`), clamped to `xo_accel_max_px_s2`, and reset when a gate
+  switches (a switch is a step in x_o, not a derivative).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from cellctl.config import CellConfig, Recipe
+from cellctl.control.composite import CompositeState, evaluate
+from cellctl.control.gains import resolve_gains
+from cellctl.control.grip import GripSequencer
+from cellctl.control.output_stage import limit_torque
+from cellctl.control.phases import Decision, Phase
+from cellctl.control.sliding import SlidingGains, sliding_torque
+from cellctl.model.visual_robot import VisualRobot
+
+
+class ControlOutput:
+    """One step's result. The hot path stores plain floats; the array attributes
+    (`tau`, `x`, `x_o`, `xd_o`, `w`, `a`, `s`) are built as fresh numpy arrays when
+    read. The object itself is reused by the next step: `copy()` keeps a snapshot."""
+
+    __slots__ = ("V", "_a", "_s", "_tau", "_w", "_x", "_x_o", "_xd_o", "event", "fault",
+                 "grip", "phase", "saturated", "target")
+
+    def __init__(self, n: int, n_wires: int):
+        self._tau = (0.0,) * n
+        self._s = (0.0,) * n
+        self._x = self._x_o = self._xd_o = (0.0, 0.0)
+        self._w = [0.0] * n_wires
+        self._a = [1.0] * n_wires
+        self.V = 0.0
+        self.grip = False
+        self.target: int | None = None
+        self.phase = Phase.WAIT
+        self.event: tuple | None = None    # (Decision, wire index | None) made this step
+        self.fault: str | None = None      # latched until reset()
+        self.saturated = False             # some axis was clipped this step
+
+    tau = property(lambda self: np.array(self._tau), doc="(n,) N·m / N, limited")
+    s = property(lambda self: np.array(self._s), doc="(n,) eq. (9)")
+    x = property(lambda self: np.array(self._x), doc="(2,) px, gripper image point")
+    x_o = property(lambda self: np.array(self._x_o), doc="(2,) px, eq. (8)")
+    xd_o = property(lambda self: np.array(self._xd_o), doc="(2,) px/s")
+    w = property(lambda self: np.array(self._w), doc="(N,) eq. (4) after the grip gate")
+    a = property(lambda self: np.array(self._a), doc="(N,) eq. (7) after the hold gate")
+
+    @property
+    def tau_tuple(self) -> tuple:
+        """τ as floats, for drivers in the 1 kHz loop (no array built)."""
+        return self._tau
+
+    def copy(self) -> ControlOutput:
+        c = ControlOutput(len(self._tau), len(self._w))
+        for k in self.__slots__:
+            setattr(c, k, getattr(self, k))
+        c._w, c._a = list(self._w), list(self._a)
+        return c
+
+    def __repr__(self) -> str:
+        return (f"ControlOutput(phase={self.phase.value}, target={self.target}, "
+                f"grip={self.grip}, tau={self._tau}, x={self._x}, x_o={self._x_o}, "
+                f"V={self.V:.4g}, fault={self.fault})")
+
+
+def _floats(v, n: int) -> list:
+    vals = v.tolist() if isinstance(v, np.ndarray) else [float(e) for e in v]
+    if len(vals) != n:
+        raise ValueError(f"expected {n} values, got {len(vals)}")
+    return vals
+
+
+class TwoLevelController:
+    def __init__(self, robot: VisualRobot, gains: SlidingGains, recipe: Recipe,
+                 home_px, cfg: CellConfig):
+        cc = cfg.controller
+        self.robot = robot
+        self.gains = gains
+        self.recipe = recipe
+        self.wires = recipe.colors
+        self.n_wires = len(self.wires)
+        self.grooves_px = np.array([w.groove_px for w in recipe.wires], dtype=float)
+        self.home_px = np.array(home_px, dtype=float)
+        self._grooves = [tuple(g) for g in self.grooves_px.tolist()]
+        self._home = (float(self.home_px[0]), float(self.home_px[1]))
+        self._dI, self._kI = cc.delta_I_px, cc.kappa_I
+        self._dII, self._kII = cc.delta_II_px, cc.kappa_II
+        self._tau_max = tuple(float(v) for v in robot.tau_max)
+        self._tau_vel = cc.wire_vel_filter_s
+        self._tau_acc = cc.accel_filter_s
+        self._acc_max = cc.xo_accel_max_px_s2
+        self._dt_nominal = 1.0 / cfg.loop.rate_hz
+        self.seq = GripSequencer(self.n_wires, cc.grip)
+        self._st = CompositeState(self.n_wires)
+        n = robot.n
+        self.out = ControlOutput(n, self.n_wires)
+        self.reset()
+
+    @classmethod
+    def from_config(cls, cfg: CellConfig, recipe: Recipe | str | None = None
+                    ) -> TwoLevelController:
+        if not isinstance(recipe, Recipe):
+            recipe = cfg.load_recipe(recipe)
+        return cls(VisualRobot.from_config(cfg), resolve_gains(cfg.controller), recipe,
+                   cfg.controller.home_px, cfg)
+
+    def reset(self) -> None:
+        """Start a new cable: forget wires, release, clear a latched fault."""
+        n = self.n_wires
+        self._wire_pos = [list(self._home) for _ in range(n)]
+        self._wire_vel = [[0.0, 0.0] for _ in range(n)]
+        self._known = [False] * n
+        self._t_prev: float | None = None
+        self._xdo_prev = (0.0, 0.0)
+        self._xddo = [0.0, 0.0]
+        self._fault: str | None = None
+        self._gates_prev: tuple = ()
+        self.seq.reset()
+
+    # ---- one 1 kHz cycle ----------------------------------------------------------
+    def step(self, t: float, q, qd, wires_px, gripper_closed: bool,
+             wires_vel_px=None) -> ControlOutput:
+        out = self.out
+        dt = self._dt_nominal if self._t_prev is None else t - self._t_prev
+        if not dt > 0.0:
+            dt = self._dt_nominal
+        self._t_prev = t
+        q0, q1, q2 = q.tolist() if type(q) is np.ndarray else _floats(q, 3)
+        qd0, qd1, qd2 = qd.tolist() if type(qd) is np.ndarray else _floats(qd, 3)
+        chk = q0 + q1 + q2 + qd0 + qd1 + qd2
+        if chk - chk != 0.0 and self._fault is None:  # NaN or ±Inf somewhere
+            self._fault = "nonfinite_state"
+        if self._fault is not None:
+            return self._faulted(out, t)
+
+        u, v, J, Jd, ud, vd = self.robot.image_kinematics(q0, q1, q2, qd0, qd1, qd2)
+        self._update_wires(dt, wires_px, wires_vel_px)
+
+        st = self._st
+        seq = self.seq
+        evaluate(st, u, v, ud, vd, self._wire_pos, self._wire_vel, self._grooves, self._home,
+                 seq.grip_ok, seq.hold, self._dI, self._kI, self._dII, self._kII)
+        target = self._target(st)
+        hx, hy = u - self._home[0], v - self._home[1]
+        event = seq.update(t, u, v, math.sqrt(ud * ud + vd * vd), target, self._wire_pos,
+                           self._grooves, self._known, st, bool(gripper_closed),
+                           hx * hx + hy * hy)
+
+        # ẍ_o: filtered difference of the analytic ẋ_o; restarted when a gate switches.
+        xdo0, xdo1 = st.xd_o
+        gates = (seq.phase, seq.held)
+        if gates != self._gates_prev:
+            self._gates_prev = gates
+            self._xddo[0] = self._xddo[1] = 0.0
+        else:
+            k = dt / (self._tau_acc + dt)
+            am = self._acc_max
+            acc = self._xddo
+            f0 = acc[0] + k * ((xdo0 - self._xdo_prev[0]) / dt - acc[0])
+            f1 = acc[1] + k * ((xdo1 - self._xdo_prev[1]) / dt - acc[1])
+            acc[0] = am if f0 > am else (-am if f0 < -am else f0)
+            acc[1] = am if f1 > am else (-am if f1 < -am else f1)
+        self._xdo_prev = (xdo0, xdo1)
+
+        r = sliding_torque(self.gains, self.robot.arm, (q0, q1, q2), (qd0, qd1, qd2), (u, v),
+                           J, Jd, (ud, vd), st.x_o, st.xd_o, self._xddo)
+        tau, ok = limit_torque(r[:3], self._tau_max)
+        if not ok:
+            self._fault = "nonfinite_torque"
+            return self._faulted(out, t)
+
+        out._tau = tau
+        out.saturated = tau[0] != r[0] or tau[1] != r[1] or tau[2] != r[2]
+        out._s = r[3:6]
+        out.V = r[6]
+        out.grip = seq.grip
+        out._x = (u, v)
+        out._x_o = (st.x_o[0], st.x_o[1])
+        out._xd_o = (xdo0, xdo1)
+        out._w = st.w
+        out._a = st.a
+        out.target = target
+        out.phase = seq.phase
+        out.event = event
+        out.fault = None
+        return out
+
+    def _faulted(self, out: ControlOutput, t: float) -> ControlOutput:
+        first = out.phase is not Phase.FAULT
+        out._tau = (0.0,) * self.robot.n
+        out._s = (0.0,) * self.robot.n
+        out.V = 0.0
+        out.saturated = False
+        out.grip = self.seq.grip  # a fault does not drop a held wire; the supervisor decides
+        out.phase = Phase.FAULT
+        out.fault = self._fault
+        out.event = (Decision.FAULT, None) if first else None
+        return out
+
+    def _update_wires(self, dt: float, wires_px, wires_vel_px) -> None:
+        rows = wires_px.tolist() if isinstance(wires_px, np.ndarray) else wires_px
+        if len(rows) != self.n_wires:
+            raise ValueError(f"wires_px has {len(rows)} rows, the recipe {self.n_wires} wires")
+        vels = None
+        if wires_vel_px is not None:
+            vels = wires_vel_px.tolist() if isinstance(wires_vel_px, np.ndarray) else wires_vel_px
+        k = dt / (self._tau_vel + dt)
+        for i in range(self.n_wires):
+            px, py = rows[i]
+            pos = self._wire_pos[i]
+            vel = self._wire_vel[i]
+            if not (math.isfinite(px) and math.isfinite(py)):
+                # Not seen this frame: the last position holds, and its velocity decays.
+                vel[0] -= k * vel[0]
+                vel[1] -= k * vel[1]
+                continue
+            if vels is not None and math.isfinite(vels[i][0]) and math.isfinite(vels[i][1]):
+                vel[0], vel[1] = vels[i]
+            elif self._known[i]:
+                vel[0] += k * ((px - pos[0]) / dt - vel[0])
+                vel[1] += k * ((py - pos[1]) / dt - vel[1])
+            pos[0], pos[1] = px, py
+            self._known[i] = True
+
+    def _target(self, st: CompositeState) -> int | None:
+        """The wire whose x_ci dominates eq. (8), or None when x_r does (Table I)."""
+        best, best_w = None, st.beta_home
+        for i in range(self.n_wires):
+            if st.beta[i] > best_w:
+                best, best_w = i, st.beta[i]
+        return best

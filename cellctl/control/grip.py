@@ -1,0 +1,166 @@
+"""The gripper command, which the paper leaves implicit, and the gates of eq. (5)/(8).
+
+The paper's weights switch x_o the moment a region is entered; a solenoid gripper
+needs time. The sequencer therefore
+- closes only when the gripper is on the target's tip (≤ close_radius) and nearly at
+  rest, and lets eq. (5) switch to manipulation (grip_ok) only after the valve's
+  closing time (DESIGN.md 7: a gripper that closes while moving misses the wire);
+- keeps the held wire the target (hold, a_i = 1) until it is at its groove and the
+  valve has opened, so the gripper does not carry it away from the groove;
+- opens and re-grasps when w_i (eq. 4) stays below ½ for lost_window_s: the wire
+  fell off (the time window stops camera lag from firing it falsely);
+- opens and re-aligns when a seated higher-priority wire's a_j (eq. 7) stays above
+  ½ for escape_window_s: the wire escaped its groove (Level-II priority).
+Everything else — which wire is the target, where the gripper goes — is eq. (8).
+"""
+
+from __future__ import annotations
+
+from cellctl.config import GripperLogicConfig
+from cellctl.control.composite import CompositeState
+from cellctl.control.phases import Decision, Phase
+
+
+class GripSequencer:
+    def __init__(self, n_wires: int, cfg: GripperLogicConfig):
+        self.n = n_wires
+        self.cfg = cfg
+        self.close_r2 = cfg.close_radius_px ** 2
+        self.seat_r2 = cfg.seat_tol_px ** 2
+        self.grip_ok = [False] * n_wires
+        self.hold = [False] * n_wires
+        self.reset()
+
+    def reset(self) -> None:
+        self.phase = Phase.WAIT
+        self.grip = False
+        self.held: int | None = None
+        self.t_mark = 0.0
+        self.seated = [False] * self.n
+        self.seen = [False] * self.n
+        self.lost_since: float | None = None
+        self.escape_since: list[float | None] = [None] * self.n
+        self.home_reported = False
+        for i in range(self.n):
+            self.grip_ok[i] = False
+            self.hold[i] = False
+
+    def _let_go(self, t: float, phase: Phase) -> None:
+        i = self.held
+        if i is not None:
+            self.grip_ok[i] = False
+            self.hold[i] = False
+        self.held = None
+        self.grip = False
+        self.lost_since = None
+        self.phase = phase
+        self.t_mark = t
+
+    def _escapes(self, t: float, st: CompositeState) -> int | None:
+        """The highest-priority seated wire whose a_j has stayed above ½ long enough."""
+        found = None
+        win = self.cfg.escape_window_s
+        for j in range(self.n):
+            if not self.seated[j]:
+                continue
+            if st.raw_a[j] > 0.5:
+                since = self.escape_since[j]
+                if since is None:
+                    self.escape_since[j] = t
+                elif t - since >= win and found is None:
+                    found = j
+            else:
+                self.escape_since[j] = None
+        if found is not None:
+            self.seated[found] = False
+            self.escape_since[found] = None
+        return found
+
+    def update(self, t: float, x: float, y: float, speed: float, target: int | None,
+               wires: list, grooves: list, known: list, st: CompositeState,
+               gripper_closed: bool, home_dist2: float) -> tuple | None:
+        """Advance one step; returns a (Decision, wire) the step made, or None."""
+        cfg = self.cfg
+        event = None
+        for i in range(self.n):
+            if known[i] and not self.seen[i]:
+                # A wire first seen inside its groove region counts as already aligned.
+                self.seen[i] = True
+                self.seated[i] = st.raw_a[i] < 0.5
+        escaped = self._escapes(t, st)
+        if escaped is not None:
+            event = (Decision.ESCAPED, escaped)
+        at_rest = speed <= cfg.rest_speed_px_s
+        ph = self.phase
+
+        if ph is Phase.CLOSE:
+            i = self.held
+            if t - self.t_mark >= cfg.close_time_s and gripper_closed:
+                self.grip_ok[i] = True
+                self.hold[i] = True
+                self.phase = Phase.MANIPULATE
+                self.lost_since = None
+                return (Decision.GRASPED, i)
+            if t - self.t_mark > 10.0 * cfg.close_time_s + 0.2:
+                # The gripper never reported closed: open and try again.
+                self._let_go(t, Phase.RECOVER)
+                return (Decision.LOST_GRIP, i)
+            return event
+
+        if ph is Phase.MANIPULATE:
+            i = self.held
+            if escaped is not None and escaped < i:
+                self._let_go(t, Phase.RECOVER)
+                return (Decision.ESCAPED, escaped)
+            if st.raw_w[i] < 0.5:
+                if self.lost_since is None:
+                    self.lost_since = t
+                elif t - self.lost_since >= cfg.lost_window_s:
+                    self._let_go(t, Phase.RECOVER)
+                    return (Decision.LOST_GRIP, i)
+            else:
+                self.lost_since = None
+            wx, wy = wires[i]
+            gx, gy = grooves[i]
+            if (wx - gx) ** 2 + (wy - gy) ** 2 <= self.seat_r2 and at_rest:
+                self.grip = False
+                self.phase = Phase.RELEASE
+                self.t_mark = t
+            return event
+
+        if ph is Phase.RELEASE:
+            i = self.held
+            if t - self.t_mark >= cfg.open_time_s and not gripper_closed:
+                self.seated[i] = True
+                self._let_go(t, Phase.GRASP)
+                ph = self.phase
+                event = (Decision.SEATED, i)
+            else:
+                return event
+
+        if ph is Phase.RECOVER:
+            if t - self.t_mark >= cfg.open_time_s and not gripper_closed:
+                self.phase = Phase.GRASP
+            else:
+                return event
+
+        # Gripper open, nothing held: eq. (8) chooses where to go.
+        if target is None:
+            self.phase = Phase.HOME
+            if not self.home_reported and home_dist2 <= 4.0 and at_rest:
+                self.home_reported = True
+                return event or (Decision.HOME, None)
+            return event
+        self.home_reported = False
+        if not known[target]:
+            self.phase = Phase.WAIT
+            return event
+        self.phase = Phase.GRASP
+        wx, wy = wires[target]
+        if (x - wx) ** 2 + (y - wy) ** 2 <= self.close_r2 and at_rest:
+            self.grip = True
+            self.held = target
+            self.phase = Phase.CLOSE
+            self.t_mark = t
+            return event or (Decision.CLOSE_GRIPPER, target)
+        return event
