@@ -21,16 +21,16 @@ from cellctl.control.weights import region_sigma
 class CompositeState:
     """Preallocated per-wire results of one evaluation (no allocation per step)."""
 
-    __slots__ = ("a", "adot", "beta", "beta_home", "raw_a", "raw_w", "w", "x_o", "xd_o")
+    __slots__ = ("a", "beta", "beta_home", "raw_a", "raw_w", "target", "w", "x_o", "xd_o")
 
     def __init__(self, n: int):
         self.w = [0.0] * n        # w_i as used in eq. (5) (after the grip gate)
         self.a = [0.0] * n        # a_i as used in eq. (8) (after the hold gate)
         self.raw_w = [0.0] * n    # eq. (4) itself
         self.raw_a = [0.0] * n    # eq. (7) itself
-        self.adot = [0.0] * n
         self.beta = [0.0] * n     # weight of x_ci in eq. (8): Π_{j<i}(1 − a_j)·a_i
-        self.beta_home = 0.0
+        self.beta_home = 0.0      # weight of x_r: Π_j (1 − a_j)
+        self.target: int | None = None  # the dominant term of eq. (8) (Table I); None = x_r
         self.x_o = [0.0, 0.0]
         self.xd_o = [0.0, 0.0]
 
@@ -40,41 +40,52 @@ def evaluate(st: CompositeState, x: float, y: float, xd: float, yd: float,
              grip_ok: list, hold: list,
              delta_I: float, kappa_I: float, delta_II: float, kappa_II: float) -> None:
     """Eqs. (3)–(8) and ẋ_o into `st`. (x, y), (xd, yd): gripper image point and velocity."""
+    dI2, dII2 = delta_I * delta_I, delta_II * delta_II
+    raw_w, raw_a, w_used, a_used, betas = st.raw_w, st.raw_a, st.w, st.a, st.beta
     P, Pd = 1.0, 0.0            # Π_{j<i}(1 − a_j) and its time derivative
     xo = yo = xdo = ydo = 0.0
-    for i in range(len(wires)):
-        wx, wy = wires[i]
-        wvx, wvy = wires_vel[i]
-        gx, gy = grooves[i]
-        # eq. (3)-(4): grasp status of wire i
+    target, best = None, -1.0
+    for i, ((wx, wy), (wvx, wvy), (gx, gy)) in enumerate(
+            zip(wires, wires_vel, grooves, strict=True)):
+        # eq. (3)-(4): grasp status of wire i. Outside the region (f_i ≥ 0) w_i = 0.
         ex, ey = x - wx, y - wy
-        sig, dsig = region_sigma(ex * ex + ey * ey, delta_I, kappa_I)
-        w, dw = 1.0 - sig, -dsig                       # eq. (4): w_i = 1 − σ(f_i)
-        st.raw_w[i] = w
-        if grip_ok[i]:
-            wdot = dw * 2.0 * (ex * (xd - wvx) + ey * (yd - wvy))
+        r2 = ex * ex + ey * ey
+        if r2 >= dI2:
+            w = 0.0
         else:
-            w = wdot = 0.0
-        st.w[i] = w
-        # eq. (5) and its derivative
-        xc = w * gx + (1.0 - w) * wx
-        yc = w * gy + (1.0 - w) * wy
-        xcd = wdot * (gx - wx) + (1.0 - w) * wvx
-        ycd = wdot * (gy - wy) + (1.0 - w) * wvy
-        # eq. (6)-(7): alignment status of wire i
+            sig, dsig = region_sigma(r2, delta_I, kappa_I)
+            w = 1.0 - sig                               # eq. (4): w_i = 1 − σ(f_i)
+        raw_w[i] = w
+        if w > 0.0 and grip_ok[i]:
+            wdot = -dsig * 2.0 * (ex * (xd - wvx) + ey * (yd - wvy))
+            # eq. (5) and its derivative
+            xc = w * gx + (1.0 - w) * wx
+            yc = w * gy + (1.0 - w) * wy
+            xcd = wdot * (gx - wx) + (1.0 - w) * wvx
+            ycd = wdot * (gy - wy) + (1.0 - w) * wvy
+        else:
+            w = 0.0
+            xc, yc, xcd, ycd = wx, wy, wvx, wvy
+        w_used[i] = w
+        # eq. (6)-(7): alignment status of wire i. Outside the region (h_i ≥ 0) a_i = 1.
         hx, hy = wx - gx, wy - gy
-        a, da = region_sigma(hx * hx + hy * hy, delta_II, kappa_II)   # eq. (7): a_i = σ(h_i)
-        st.raw_a[i] = a
+        r2 = hx * hx + hy * hy
+        if r2 >= dII2:
+            a, da = 1.0, 0.0
+        else:
+            a, da = region_sigma(r2, delta_II, kappa_II)   # eq. (7): a_i = σ(h_i)
+        raw_a[i] = a
         if hold[i]:
             a, adot = 1.0, 0.0
         else:
             adot = da * 2.0 * (hx * wvx + hy * wvy)
-        st.a[i] = a
-        st.adot[i] = adot
+        a_used[i] = a
         # eq. (8): this wire's term of the nested product
         beta = P * a
         betad = Pd * a + P * adot
-        st.beta[i] = beta
+        betas[i] = beta
+        if beta > best:
+            target, best = i, beta
         xo += beta * xc
         yo += beta * yc
         xdo += betad * xc + beta * xcd
@@ -82,6 +93,7 @@ def evaluate(st: CompositeState, x: float, y: float, xd: float, yd: float,
         P, Pd = P * (1.0 - a), Pd * (1.0 - a) - P * adot
     hx0, hy0 = home
     st.beta_home = P
+    st.target = None if best <= P else target
     st.x_o[0] = xo + P * hx0
     st.x_o[1] = yo + P * hy0
     st.xd_o[0] = xdo + Pd * hx0

@@ -125,10 +125,10 @@ class TwoLevelController:
         self._wire_vel = [[0.0, 0.0] for _ in range(n)]
         self._known = [False] * n
         self._t_prev: float | None = None
-        self._xdo_prev = (0.0, 0.0)
+        self._xdo_prev = [0.0, 0.0]
         self._xddo = [0.0, 0.0]
         self._fault: str | None = None
-        self._gates_prev: tuple = ()
+        self._switches_seen = -1
         self.seq.reset()
 
     # ---- one 1 kHz cycle ----------------------------------------------------------
@@ -154,27 +154,26 @@ class TwoLevelController:
         seq = self.seq
         evaluate(st, u, v, ud, vd, self._wire_pos, self._wire_vel, self._grooves, self._home,
                  seq.grip_ok, seq.hold, self._dI, self._kI, self._dII, self._kII)
-        target = self._target(st)
+        target = st.target
         hx, hy = u - self._home[0], v - self._home[1]
         event = seq.update(t, u, v, math.sqrt(ud * ud + vd * vd), target, self._wire_pos,
-                           self._grooves, self._known, st, bool(gripper_closed),
+                           self._grooves, self._known, st, gripper_closed,
                            hx * hx + hy * hy)
 
         # ẍ_o: filtered difference of the analytic ẋ_o; restarted when a gate switches.
         xdo0, xdo1 = st.xd_o
-        gates = (seq.phase, seq.held)
-        if gates != self._gates_prev:
-            self._gates_prev = gates
-            self._xddo[0] = self._xddo[1] = 0.0
+        acc, prev = self._xddo, self._xdo_prev
+        if seq.switches != self._switches_seen:
+            self._switches_seen = seq.switches
+            acc[0] = acc[1] = 0.0
         else:
             k = dt / (self._tau_acc + dt)
             am = self._acc_max
-            acc = self._xddo
-            f0 = acc[0] + k * ((xdo0 - self._xdo_prev[0]) / dt - acc[0])
-            f1 = acc[1] + k * ((xdo1 - self._xdo_prev[1]) / dt - acc[1])
+            f0 = acc[0] + k * ((xdo0 - prev[0]) / dt - acc[0])
+            f1 = acc[1] + k * ((xdo1 - prev[1]) / dt - acc[1])
             acc[0] = am if f0 > am else (-am if f0 < -am else f0)
             acc[1] = am if f1 > am else (-am if f1 < -am else f1)
-        self._xdo_prev = (xdo0, xdo1)
+        prev[0], prev[1] = xdo0, xdo1
 
         r = sliding_torque(self.gains, self.robot.arm, (q0, q1, q2), (qd0, qd1, qd2), (u, v),
                            J, Jd, (ud, vd), st.x_o, st.xd_o, self._xddo)
@@ -212,34 +211,29 @@ class TwoLevelController:
         return out
 
     def _update_wires(self, dt: float, wires_px, wires_vel_px) -> None:
-        rows = wires_px.tolist() if isinstance(wires_px, np.ndarray) else wires_px
+        rows = wires_px.tolist() if type(wires_px) is np.ndarray else wires_px
         if len(rows) != self.n_wires:
             raise ValueError(f"wires_px has {len(rows)} rows, the recipe {self.n_wires} wires")
         vels = None
         if wires_vel_px is not None:
-            vels = wires_vel_px.tolist() if isinstance(wires_vel_px, np.ndarray) else wires_vel_px
+            vels = wires_vel_px.tolist() if type(wires_vel_px) is np.ndarray else wires_vel_px
         k = dt / (self._tau_vel + dt)
-        for i in range(self.n_wires):
-            px, py = rows[i]
-            pos = self._wire_pos[i]
-            vel = self._wire_vel[i]
-            if not (math.isfinite(px) and math.isfinite(py)):
+        known = self._known
+        for i, (pos, vel, (px, py)) in enumerate(
+                zip(self._wire_pos, self._wire_vel, rows, strict=True)):
+            c = px + py
+            if c - c != 0.0:
                 # Not seen this frame: the last position holds, and its velocity decays.
                 vel[0] -= k * vel[0]
                 vel[1] -= k * vel[1]
                 continue
-            if vels is not None and math.isfinite(vels[i][0]) and math.isfinite(vels[i][1]):
-                vel[0], vel[1] = vels[i]
-            elif self._known[i]:
+            if vels is not None:
+                vx, vy = vels[i]
+                c = vx + vy
+                if c - c == 0.0:
+                    vel[0], vel[1] = vx, vy
+            elif known[i]:
                 vel[0] += k * ((px - pos[0]) / dt - vel[0])
                 vel[1] += k * ((py - pos[1]) / dt - vel[1])
             pos[0], pos[1] = px, py
-            self._known[i] = True
-
-    def _target(self, st: CompositeState) -> int | None:
-        """The wire whose x_ci dominates eq. (8), or None when x_r does (Table I)."""
-        best, best_w = None, st.beta_home
-        for i in range(self.n_wires):
-            if st.beta[i] > best_w:
-                best, best_w = i, st.beta[i]
-        return best
+            known[i] = True

@@ -9,8 +9,9 @@ needs time. The sequencer therefore
   valve has opened, so the gripper does not carry it away from the groove;
 - opens and re-grasps when w_i (eq. 4) stays below ½ for lost_window_s: the wire
   fell off (the time window stops camera lag from firing it falsely);
-- opens and re-aligns when a seated higher-priority wire's a_j (eq. 7) stays above
-  ½ for escape_window_s: the wire escaped its groove (Level-II priority).
+- reports a seated wire whose a_j (eq. 7) stays above ½ for escape_window_s as
+  escaped, and lets go of a held wire as soon as eq. (8) has preferred another
+  (higher-priority, escaped) wire for that long: Level-II priority, re-align first.
 Everything else — which wire is the target, where the gripper goes — is eq. (8).
 """
 
@@ -39,8 +40,10 @@ class GripSequencer:
         self.seated = [False] * self.n
         self.seen = [False] * self.n
         self.lost_since: float | None = None
+        self.realign_since: float | None = None
         self.escape_since: list[float | None] = [None] * self.n
         self.home_reported = False
+        self.switches = 0  # counts gate changes: x_o may step there (no derivative across)
         for i in range(self.n):
             self.grip_ok[i] = False
             self.hold[i] = False
@@ -53,8 +56,22 @@ class GripSequencer:
         self.held = None
         self.grip = False
         self.lost_since = None
+        self.realign_since = None
         self.phase = phase
         self.t_mark = t
+        self.switches += 1
+
+    def _outranked(self, t: float, target: int | None) -> bool:
+        """Eq. (8) has preferred another wire than the held one for escape_window_s.
+
+        hold[i] keeps a_i = 1 for the held wire, so only a higher-priority wire whose
+        a_j rose (it left its groove) can outrank it: Level-II priority says go there."""
+        if target == self.held:
+            self.realign_since = None
+            return False
+        if self.realign_since is None:
+            self.realign_since = t
+        return t - self.realign_since >= self.cfg.escape_window_s
 
     def _escapes(self, t: float, st: CompositeState) -> int | None:
         """The highest-priority seated wire whose a_j has stayed above ½ long enough."""
@@ -95,9 +112,13 @@ class GripSequencer:
 
         if ph is Phase.CLOSE:
             i = self.held
+            if self._outranked(t, target):
+                self._let_go(t, Phase.RECOVER)
+                return event or (Decision.REALIGN, i)
             if t - self.t_mark >= cfg.close_time_s and gripper_closed:
                 self.grip_ok[i] = True
                 self.hold[i] = True
+                self.switches += 1
                 self.phase = Phase.MANIPULATE
                 self.lost_since = None
                 return (Decision.GRASPED, i)
@@ -109,9 +130,9 @@ class GripSequencer:
 
         if ph is Phase.MANIPULATE:
             i = self.held
-            if escaped is not None and escaped < i:
+            if self._outranked(t, target):
                 self._let_go(t, Phase.RECOVER)
-                return (Decision.ESCAPED, escaped)
+                return event or (Decision.REALIGN, i)
             if st.raw_w[i] < 0.5:
                 if self.lost_since is None:
                     self.lost_since = t
@@ -122,7 +143,8 @@ class GripSequencer:
                 self.lost_since = None
             wx, wy = wires[i]
             gx, gy = grooves[i]
-            if (wx - gx) ** 2 + (wy - gy) ** 2 <= self.seat_r2 and at_rest:
+            ex, ey = wx - gx, wy - gy
+            if ex * ex + ey * ey <= self.seat_r2 and at_rest:
                 self.grip = False
                 self.phase = Phase.RELEASE
                 self.t_mark = t
@@ -131,12 +153,12 @@ class GripSequencer:
         if ph is Phase.RELEASE:
             i = self.held
             if t - self.t_mark >= cfg.open_time_s and not gripper_closed:
+                # The target this step was chosen with the hold gate still on: the next
+                # grasp is decided next step, by eq. (8) without it.
                 self.seated[i] = True
                 self._let_go(t, Phase.GRASP)
-                ph = self.phase
-                event = (Decision.SEATED, i)
-            else:
-                return event
+                return (Decision.SEATED, i)
+            return event
 
         if ph is Phase.RECOVER:
             if t - self.t_mark >= cfg.open_time_s and not gripper_closed:
@@ -157,7 +179,8 @@ class GripSequencer:
             return event
         self.phase = Phase.GRASP
         wx, wy = wires[target]
-        if (x - wx) ** 2 + (y - wy) ** 2 <= self.close_r2 and at_rest:
+        ex, ey = x - wx, y - wy
+        if ex * ex + ey * ey <= self.close_r2 and at_rest:
             self.grip = True
             self.held = target
             self.phase = Phase.CLOSE

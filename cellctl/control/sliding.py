@@ -26,6 +26,8 @@ from __future__ import annotations
 
 import math
 
+from cellctl.model.visual_robot import damp_near_singular
+
 
 class SlidingGains:
     __slots__ = ("Kp", "Ks", "alpha", "k_null", "kg", "phi", "v_max", "z_work")
@@ -82,7 +84,9 @@ def sliding_torque(gn: SlidingGains, arm, q, qd, x, J, Jd, xdot, x_o, xd_o, xdd_
     a = J00 * J00 + J01 * J01 + J02 * J02
     b = J00 * J10 + J01 * J11 + J02 * J12
     c = J10 * J10 + J11 * J11 + J12 * J12
-    idet = 1.0 / (a * c - b * b)
+    a, c = damp_near_singular(a, b, c)
+    det = a * c - b * b
+    idet = 1.0 / det if det != 0.0 else math.nan  # underflowed J: the output stage faults
     g00, g01, g11 = c * idet, -b * idet, a * idet
     # q̇_r = q̇_n + Jᵀ G e
     ge0, ge1 = g00 * e0 + g01 * e1, g01 * e0 + g11 * e1

@@ -66,7 +66,8 @@ class VisualRobot:
         Xd = aX0 * qd0 + aX1 * qd1 + aX2 * qd2
         Yd = aY0 * qd0 + aY1 * qd1 + aY2 * qd2
         Zd = aZ0 * qd0 + aZ1 * qd1 + aZ2 * qd2
-        iz = 1.0 / Z
+        # A point at or behind the camera has no image: NaN, which the output stage rejects.
+        iz = 1.0 / Z if Z > 1e-9 else math.nan
         fx, fy = self.camera.fx, self.camera.fy
         xn, yn = X * iz, Y * iz  # normalised image coordinates
         xnd, ynd = (Xd - xn * Zd) * iz, (Yd - yn * Zd) * iz
@@ -129,8 +130,26 @@ def pinv_2x3(J: tuple) -> tuple:
     a = J00 * J00 + J01 * J01 + J02 * J02
     b = J00 * J10 + J01 * J11 + J02 * J12
     c = J10 * J10 + J11 * J11 + J12 * J12
+    a, c = damp_near_singular(a, b, c)
     det = a * c - b * b
+    if det == 0.0:
+        raise ValueError("image Jacobian has no full row rank")
     i00, i01, i11 = c / det, -b / det, a / det
     return (J00 * i00 + J10 * i01, J00 * i01 + J10 * i11,
             J01 * i00 + J11 * i01, J01 * i01 + J11 * i11,
             J02 * i00 + J12 * i01, J02 * i01 + J12 * i11)
+
+
+# det(JJᵀ)/trace² is ¼ for orthogonal rows of equal length and 0 at a singularity
+# (stretched arm). Below this ratio JJᵀ is damped (damped least squares) instead of
+# inverted exactly; the whole image of config/sim.yaml stays far above it (≥ 0.07).
+SINGULAR_RATIO = 1e-4
+
+
+def damp_near_singular(a: float, b: float, c: float) -> tuple[float, float]:
+    """Diagonal of JJᵀ = [[a, b], [b, c]], damped by λ² only near a singularity."""
+    tr = a + c
+    if a * c - b * b >= SINGULAR_RATIO * tr * tr:
+        return a, c
+    lam2 = SINGULAR_RATIO * tr + 1e-12
+    return a + lam2, c + lam2

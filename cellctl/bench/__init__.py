@@ -1,0 +1,1 @@
+"""Benchmarks behind `cellctl bench`: they print figures, never a verdict."""

@@ -1,0 +1,89 @@
+"""`cellctl` command line (DESIGN.md 3.1)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from cellctl.config import DEFAULT_CONFIG, ConfigError, load_config
+
+
+def _cmd_config_check(args) -> int:
+    try:
+        cfg = load_config(args.path)
+    except ConfigError as e:
+        for loc, msg in e.problems:
+            print(f"{e.source}: {loc}: {msg}" if loc else f"{e.source}: {msg}", file=sys.stderr)
+        print(f"{args.path}: {len(e.problems)} problem(s)", file=sys.stderr)
+        return 1
+    recipe = cfg.load_recipe()
+    print(f"{args.path}: ok (cell {cfg.cell.line}/{cfg.cell.name}, recipe {recipe.name}: "
+          f"{', '.join(recipe.colors)})")
+    return 0
+
+
+def _cmd_bench(args) -> int:
+    cfg = load_config(args.config)
+    if args.what == "controller":
+        from cellctl.bench import controller as b
+
+        res = b.run(cfg, steps=args.steps)
+    else:
+        print(f"cellctl bench {args.what}: not built yet (see the open issues)", file=sys.stderr)
+        return 2
+    print(json.dumps(res) if args.json else b.render(res))
+    return 0
+
+
+def _cmd_sim(args) -> int:
+    try:
+        from cellctl.simrun import main as sim_main
+    except ImportError as e:
+        print(f"cellctl sim: the simulated cell is not available: {e}", file=sys.stderr)
+        return 2
+    return sim_main(args)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="cellctl", description=__doc__)
+    sub = p.add_subparsers(dest="cmd", required=True)
+
+    c = sub.add_parser("config", help="configuration tools")
+    csub = c.add_subparsers(dest="config_cmd", required=True)
+    chk = csub.add_parser("check", help="validate a config file; exit 1 naming every problem")
+    chk.add_argument("path")
+    chk.set_defaults(func=_cmd_config_check)
+
+    b = sub.add_parser("bench", help="benchmarks (print figures, never pass/fail)")
+    b.add_argument("what", choices=["controller", "vision", "loop", "cycle"])
+    b.add_argument("--config", default=str(DEFAULT_CONFIG))
+    b.add_argument("--json", action="store_true")
+    b.add_argument("--steps", type=int, default=100_000, help="controller: steps per recipe")
+    b.set_defaults(func=_cmd_bench)
+
+    s = sub.add_parser("sim", help="one closed-loop run of the simulated cell")
+    s.add_argument("scenario", choices=["exp1", "exp2", "exp3", "random"])
+    s.add_argument("--config", default=str(DEFAULT_CONFIG))
+    s.add_argument("--recipe", default=None)
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--vision", choices=["pipeline", "truth"], default="truth")
+    s.add_argument("--realtime", action="store_true")
+    s.add_argument("--json", action="store_true")
+    s.add_argument("--plot", metavar="PNG")
+    s.add_argument("--record", metavar="FILE")
+    s.set_defaults(func=_cmd_sim)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except ConfigError as e:
+        print(str(e), file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,144 @@
+"""TwoLevelController: the API of DESIGN.md 3.4 and properties of the output stage."""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from cellctl.control import Decision, Phase, TwoLevelController
+
+
+@pytest.fixture(scope="module")
+def ctrl(cfg):
+    return TwoLevelController.from_config(cfg)
+
+
+def home_q(ctrl):
+    return ctrl.robot.q_at_pixel(ctrl.home_px, 0.002)
+
+
+def test_api_shape(ctrl, cfg):
+    ctrl.reset()
+    wires = ctrl.grooves_px + 100.0
+    out = ctrl.step(0.0, home_q(ctrl), np.zeros(3), wires, False)
+    assert out.tau.shape == (3,) and out.x.shape == (2,) and out.x_o.shape == (2,)
+    assert out.w.shape == (4,) and out.a.shape == (4,)
+    assert isinstance(out.grip, bool) and isinstance(out.phase, Phase)
+    assert out.target == 0 and out.phase is Phase.GRASP
+    assert np.allclose(out.x_o, wires[0])             # Table I row 1, grasping Red
+    assert np.all(np.abs(out.tau) <= ctrl.robot.tau_max)
+    assert ctrl.wires == ["red", "white", "green", "black"]
+    assert ctrl.grooves_px.shape == (4, 2) and ctrl.home_px.shape == (2,)
+    r = ctrl.robot
+    q = home_q(ctrl)
+    assert r.jacobian(q).shape == (2, 3) and r.mass(q).shape == (3, 3)
+    assert r.coriolis(q, np.ones(3)).shape == (3, 3) and r.gravity(q).shape == (3,)
+    assert np.allclose(r.image_point(q), ctrl.home_px)
+
+
+def test_eight_wires(cfg):
+    c = TwoLevelController.from_config(cfg, "lan8")
+    out = c.step(0.0, home_q(c), np.zeros(3), c.grooves_px + 80.0, False)
+    assert out.w.shape == (8,) and out.target == 0
+
+
+def test_wrong_number_of_wire_rows_is_an_error(ctrl):
+    ctrl.reset()
+    with pytest.raises(ValueError, match="3 rows, the recipe 4 wires"):
+        ctrl.step(0.0, home_q(ctrl), np.zeros(3), np.zeros((3, 2)), False)
+
+
+def test_nonfinite_state_faults_with_zero_torque_until_reset(ctrl):
+    ctrl.reset()
+    q = home_q(ctrl)
+    wires = ctrl.grooves_px + 100.0
+    ctrl.step(0.0, q, np.zeros(3), wires, False)
+    bad = q.copy()
+    bad[1] = np.nan
+    out = ctrl.step(0.001, bad, np.zeros(3), wires, False)
+    assert out.phase is Phase.FAULT and out.fault == "nonfinite_state"
+    assert out.event == (Decision.FAULT, None)
+    assert np.all(out.tau == 0.0)
+    out = ctrl.step(0.002, q, np.zeros(3), wires, False)   # latched
+    assert out.phase is Phase.FAULT and np.all(out.tau == 0.0) and out.event is None
+    ctrl.reset()
+    out = ctrl.step(0.003, q, np.zeros(3), wires, False)
+    assert out.fault is None and out.phase is Phase.GRASP
+
+
+def test_unseen_wire_waits_at_home(ctrl):
+    ctrl.reset()
+    wires = ctrl.grooves_px + 100.0
+    wires[0] = np.nan                      # Red never seen: priority says wait for it
+    out = ctrl.step(0.0, home_q(ctrl), np.zeros(3), wires, False)
+    assert out.phase is Phase.WAIT and out.target == 0
+    assert np.allclose(out.x_o, ctrl.home_px)
+
+
+def test_a_wire_lost_from_view_keeps_its_last_position(ctrl):
+    ctrl.reset()
+    wires = ctrl.grooves_px + 100.0
+    q = home_q(ctrl)
+    ctrl.step(0.0, q, np.zeros(3), wires, False)
+    hidden = wires.copy()
+    hidden[0] = np.nan
+    out = ctrl.step(0.001, q, np.zeros(3), hidden, False)
+    assert np.allclose(out.x_o, wires[0])
+
+
+def test_out_is_reused_but_arrays_are_fresh(ctrl):
+    ctrl.reset()
+    q = home_q(ctrl)
+    out = ctrl.step(0.0, q, np.zeros(3), ctrl.grooves_px + 100.0, False)
+    tau0, snap = out.tau, out.copy()
+    out2 = ctrl.step(0.001, q, np.array([0.5, 0.0, 0.0]), ctrl.grooves_px + 100.0, False)
+    assert out2 is out
+    assert np.array_equal(snap.tau, tau0) and not np.array_equal(out2.tau, tau0)
+
+
+finite = st.floats(allow_nan=False, allow_infinity=False)
+wire_row = st.one_of(
+    st.tuples(st.floats(-1e4, 1e4), st.floats(-1e4, 1e4)),
+    st.just((math.nan, math.nan)),
+    st.tuples(finite, finite),
+)
+
+
+@settings(max_examples=400, deadline=None)
+@given(q=st.tuples(st.floats(-10, 10), st.floats(-10, 10), st.floats(-0.5, 0.5)),
+       qd=st.tuples(st.floats(-100, 100), st.floats(-100, 100), st.floats(-10, 10)),
+       wires=st.lists(wire_row, min_size=4, max_size=4),
+       closed=st.booleans(), steps=st.integers(1, 5))
+def test_torque_finite_and_within_limits_for_any_finite_input(cfg, q, qd, wires, closed, steps):
+    c = TwoLevelController.from_config(cfg)
+    lim = c.robot.tau_max
+    for k in range(steps):
+        out = c.step(k * 1e-3, np.array(q), np.array(qd), np.array(wires), closed)
+        assert np.all(np.isfinite(out.tau))
+        assert np.all(np.abs(out.tau) <= lim)
+
+
+@settings(max_examples=200, deadline=None)
+@given(q=st.tuples(finite, finite, finite), qd=st.tuples(finite, finite, finite),
+       wires=st.lists(st.tuples(finite, finite), min_size=4, max_size=4))
+def test_extreme_finite_input_never_raises(cfg, q, qd, wires):
+    c = TwoLevelController.from_config(cfg)
+    out = c.step(0.0, np.array(q), np.array(qd), np.array(wires), False)
+    assert np.all(np.isfinite(out.tau)) and np.all(np.abs(out.tau) <= c.robot.tau_max)
+
+
+@settings(max_examples=200, deadline=None)
+@given(nan_rows=st.lists(st.booleans(), min_size=4, max_size=4),
+       jitter=st.lists(st.floats(-300, 300), min_size=8, max_size=8))
+def test_nan_wire_rows_never_produce_nan_torque(cfg, nan_rows, jitter):
+    c = TwoLevelController.from_config(cfg)
+    q = home_q(c)
+    wires = c.grooves_px + np.array(jitter).reshape(4, 2)
+    for k in range(20):
+        w = wires.copy()
+        if k % 2:
+            w[np.array(nan_rows)] = np.nan
+        out = c.step(k * 1e-3, q, np.zeros(3), w, False)
+        assert np.all(np.isfinite(out.tau)) and out.fault is None
