@@ -134,8 +134,11 @@ class ControllerConfig(_Strict):
     accel_filter_s: PositiveFloat = 0.004  # time constant of the filtered ẍ_o
     wire_vel_filter_s: PositiveFloat = 0.02  # time constant of the filtered ẋ_i
     xo_accel_max_px_s2: PositiveFloat = 2.0e5
-    z_work_m: float = 0.002  # prismatic axis working height, held by the null-space term
+    feedforward_max_px_s: PositiveFloat | None = None  # limit on |ẋ_o|; None: v_max
+    grasp_offset_filter_s: PositiveFloat = 0.05  # the held wire's offset from the tool point
+    z_work_m: float = 0.0005  # prismatic axis working height, held by the null-space term
     k_null_per_s: PositiveFloat = 20.0
+    z_weight_scale: PositiveFloat = 1000.0  # J⁺ weighs Z velocity as if in mm (sliding.py)
     home_px: Vec2 = [820.0, 620.0]  # x_r of eq. 8
     grip: GripperLogicConfig = GripperLogicConfig()
 
@@ -174,11 +177,53 @@ class ZenohConfig(_Strict):
     multicast_scouting: bool = False
 
 
-class SimConfig(_Strict):
-    """The simulated cell's deviations from the nominal model (issue 3 builds the world)."""
+class SimWireConfig(_Strict):
+    """Each wire: a planar chain of capsule segments (a deformable linear object)."""
 
-    param_error: Annotated[float, Field(ge=0, lt=0.5)] = 0.03
+    length_m: PositiveFloat = 0.017
+    segments: Annotated[int, Field(ge=3, le=40)] = 8
+    radius_m: PositiveFloat = 0.0005
+    bend_stiffness_nm_rad: PositiveFloat = 9e-4  # per joint (≈ EI / segment length)
+    damping_nms_rad: PositiveFloat = 1.5e-5     # per joint: bending damping + table drag
+    armature_kgm2: PositiveFloat = 3e-8         # keeps the light chain stable at 1 ms
+    mass_kg_per_m: PositiveFloat = 2.0e-3
+
+
+class SimGripperConfig(_Strict):
+    close_time_s: NonNegFloat = 0.035   # the real valve; the controller waits its own time
+    open_time_s: NonNegFloat = 0.035
+    clamp_force_n: PositiveFloat = 3.7  # the paper's gripper
+    friction: PositiveFloat = 0.3       # jaw–insulation: holding limit = friction × clamp
+    stroke_m: PositiveFloat = 0.004     # the paper's gripper
+    capture_radius_m: PositiveFloat = 0.0008  # the tip must lie this near between the jaws
+    capture_speed_m_s: PositiveFloat = 0.03   # closing while faster than this misses
+    stiffness_n_m: PositiveFloat = 200.0      # jaw compliance of the clamp model
+
+
+class SimGrooveConfig(_Strict):
+    capture_radius_m: PositiveFloat = 0.001
+    retention_force_n: PositiveFloat = 0.3
+    stiffness_n_m: PositiveFloat = 300.0
+
+
+class SimConfig(_Strict):
+    """The simulated cell (sim_backend): its deviations from the nominal model included."""
+
+    param_error: Annotated[float, Field(ge=0, lt=0.5)] = 0.03  # relative, on masses/inertias
     seed: int = 0
+    timestep_s: Annotated[float, Field(gt=0, le=0.002)] = 0.001
+    max_time_s: PositiveFloat = 20.0
+    arm_damping: Annotated[list[NonNegFloat], Field(min_length=3, max_length=3)] = [
+        0.02, 0.02, 2.0]
+    arm_friction: Annotated[list[NonNegFloat], Field(min_length=3, max_length=3)] = [
+        0.02, 0.02, 0.3]
+    sheath_exit_px: Vec2 = [250.0, 630.0]   # where the wires leave the sheath (nominal)
+    sheath_jitter_px: NonNegFloat = 40.0    # the cable lies a few mm differently each time
+    camera_noise_px: NonNegFloat = 0.2
+    camera_latency_jitter_s: NonNegFloat = 0.002
+    wire: SimWireConfig = SimWireConfig()
+    gripper: SimGripperConfig = SimGripperConfig()
+    groove: SimGrooveConfig = SimGrooveConfig()
 
 
 class CellConfig(_Strict):

@@ -40,7 +40,7 @@ controller:
   kappa_I: 0.7           # κ_I, eq. 4
   kappa_II: 0.7          # κ_II, eq. 7
   home_px: [820.0, 620.0]  # x_r, eq. 8
-  z_work_m: 0.002
+  z_work_m: 0.0005        # the wires' centre line: 1 mm wires on the table
   grip:
     close_time_s: 0.04
     open_time_s: 0.04

@@ -34,13 +34,13 @@ class ControlOutput:
     (`tau`, `x`, `x_o`, `xd_o`, `w`, `a`, `s`) are built as fresh numpy arrays when
     read. The object itself is reused by the next step: `copy()` keeps a snapshot."""
 
-    __slots__ = ("V", "_a", "_s", "_tau", "_w", "_x", "_x_o", "_xd_o", "event", "fault",
+    __slots__ = ("V", "_a", "_s", "_tau", "_w", "_x", "_x_o", "_xd", "_xd_o", "event", "fault",
                  "grip", "phase", "saturated", "target")
 
     def __init__(self, n: int, n_wires: int):
         self._tau = (0.0,) * n
         self._s = (0.0,) * n
-        self._x = self._x_o = self._xd_o = (0.0, 0.0)
+        self._x = self._x_o = self._xd_o = self._xd = (0.0, 0.0)
         self._w = [0.0] * n_wires
         self._a = [1.0] * n_wires
         self.V = 0.0
@@ -54,6 +54,7 @@ class ControlOutput:
     tau = property(lambda self: np.array(self._tau), doc="(n,) N·m / N, limited")
     s = property(lambda self: np.array(self._s), doc="(n,) eq. (9)")
     x = property(lambda self: np.array(self._x), doc="(2,) px, gripper image point")
+    xd = property(lambda self: np.array(self._xd), doc="(2,) px/s, gripper image velocity")
     x_o = property(lambda self: np.array(self._x_o), doc="(2,) px, eq. (8)")
     xd_o = property(lambda self: np.array(self._xd_o), doc="(2,) px/s")
     w = property(lambda self: np.array(self._w), doc="(N,) eq. (4) after the grip gate")
@@ -103,6 +104,10 @@ class TwoLevelController:
         self._tau_vel = cc.wire_vel_filter_s
         self._tau_acc = cc.accel_filter_s
         self._acc_max = cc.xo_accel_max_px_s2
+        self._tau_off = cc.grasp_offset_filter_s
+        v_ff = gains.v_max if cc.feedforward_max_px_s is None else cc.feedforward_max_px_s
+        self._vff2 = v_ff * v_ff
+        self._targets = list(self._grooves)
         self._dt_nominal = 1.0 / cfg.loop.rate_hz
         self.seq = GripSequencer(self.n_wires, cc.grip)
         self._st = CompositeState(self.n_wires)
@@ -118,6 +123,12 @@ class TwoLevelController:
         return cls(VisualRobot.from_config(cfg), resolve_gains(cfg.controller), recipe,
                    cfg.controller.home_px, cfg)
 
+    @property
+    def carried_wire(self) -> int | None:
+        """The wire the gripper holds and moves (manipulation or release), else None."""
+        seq = self.seq
+        return seq.held if seq.phase in (Phase.MANIPULATE, Phase.RELEASE) else None
+
     def reset(self) -> None:
         """Start a new cable: forget wires, release, clear a latched fault."""
         n = self.n_wires
@@ -129,6 +140,8 @@ class TwoLevelController:
         self._xddo = [0.0, 0.0]
         self._fault: str | None = None
         self._switches_seen = -1
+        self._grasp_off = [0.0, 0.0]
+        self._held_seen: int | None = None
         self.seq.reset()
 
     # ---- one 1 kHz cycle ----------------------------------------------------------
@@ -152,8 +165,38 @@ class TwoLevelController:
 
         st = self._st
         seq = self.seq
-        evaluate(st, u, v, ud, vd, self._wire_pos, self._wire_vel, self._grooves, self._home,
+        targets = self._grooves
+        held = seq.held
+        if held != self._held_seen:
+            self._held_seen = held
+            if held is not None:
+                wp = self._wire_pos[held]
+                self._grasp_off[0], self._grasp_off[1] = u - wp[0], v - wp[1]
+        if held is not None and seq.grip_ok[held]:
+            # Paper Sec. IV: "an offsetted desired position". The gripper holds the wire
+            # a few px from its tool point; aim the gripper so that the *wire* lands on
+            # x_di: x_di + (x − x_i), the grasp offset filtered over `grasp_offset_filter_s`.
+            k = dt / (self._tau_off + dt)
+            wp = self._wire_pos[held]
+            off = self._grasp_off
+            off[0] += k * (u - wp[0] - off[0])
+            off[1] += k * (v - wp[1] - off[1])
+            gx, gy = self._grooves[held]
+            targets = self._targets
+            targets[held] = (gx + off[0], gy + off[1])
+        evaluate(st, u, v, ud, vd, self._wire_pos, self._wire_vel, targets, self._home,
                  seq.grip_ok, seq.hold, self._dI, self._kI, self._dII, self._kII)
+        if targets is not self._grooves:
+            targets[held] = self._grooves[held]
+        # The feed-forward ẋ_o is limited like sat(αΔx): inside a weight's transition
+        # band ẇ_i(x_di − x_i) of eq. (5) can reach 10⁴ px/s when the tip lags the gripper.
+        xdo0, xdo1 = st.xd_o
+        nff = xdo0 * xdo0 + xdo1 * xdo1
+        if nff > self._vff2:
+            f = math.sqrt(self._vff2 / nff)
+            xdo0 *= f
+            xdo1 *= f
+            st.xd_o[0], st.xd_o[1] = xdo0, xdo1
         target = st.target
         hx, hy = u - self._home[0], v - self._home[1]
         event = seq.update(t, u, v, math.sqrt(ud * ud + vd * vd), target, self._wire_pos,
@@ -161,7 +204,6 @@ class TwoLevelController:
                            hx * hx + hy * hy)
 
         # ẍ_o: filtered difference of the analytic ẋ_o; restarted when a gate switches.
-        xdo0, xdo1 = st.xd_o
         acc, prev = self._xddo, self._xdo_prev
         if seq.switches != self._switches_seen:
             self._switches_seen = seq.switches
@@ -188,6 +230,7 @@ class TwoLevelController:
         out.V = r[6]
         out.grip = seq.grip
         out._x = (u, v)
+        out._xd = (ud, vd)
         out._x_o = (st.x_o[0], st.x_o[1])
         out._xd_o = (xdo0, xdo1)
         out._w = st.w

@@ -44,4 +44,5 @@ def resolve_gains(cc: ControllerConfig) -> SlidingGains:
         v_max=cc.v_max_px_s if cc.v_max_px_s is not None else p["v_max"],
         k_null=cc.k_null_per_s,
         z_work=cc.z_work_m,
+        z_scale=cc.z_weight_scale,
     )

@@ -13,6 +13,12 @@ Two additions to the paper, both keeping its proof (14) intact:
 - q̇_n = (0, 0, −k_n (z − z_work)) projected into the null space of J holds the
   redundant Z axis at its working height; J(I − J⁺J) = 0, so Δẋ = J s − sat(αΔx)
   as in the paper and (14) is unchanged.
+- J⁺ is the right inverse weighted by W = diag(1, 1, z_scale²):
+  J⁺_W = W⁻¹Jᵀ(JW⁻¹Jᵀ)⁻¹. The plain Jᵀ(JJᵀ)⁻¹ weighs radians against metres and
+  sends ~6 % of every image move into Z (90 mm/s of Z for 1500 px/s); weighting Z
+  as if in millimetres (z_scale = 1000) keeps it at its working height. The proof
+  needs only J J⁺ = I and J(I − J⁺J) = 0, which every weighted right inverse has.
+  It is computed in scaled joints q̃ = (θ1, θ2, z_scale·z), where it is the plain one.
 sgn(s) is the sign function smoothed inside a boundary layer |s| < φ (against
 chattering at 1 kHz); sᵀ·sat(s/φ) ≥ 0 keeps the k_g term dissipative.
 
@@ -30,10 +36,10 @@ from cellctl.model.visual_robot import damp_near_singular
 
 
 class SlidingGains:
-    __slots__ = ("Kp", "Ks", "alpha", "k_null", "kg", "phi", "v_max", "z_work")
+    __slots__ = ("Kp", "Ks", "alpha", "k_null", "kg", "phi", "v_max", "z_scale", "z_work")
 
     def __init__(self, alpha: float, Ks, Kp, kg: float, phi: float, v_max: float,
-                 k_null: float, z_work: float):
+                 k_null: float, z_work: float, z_scale: float = 1000.0):
         self.alpha = float(alpha)
         self.Ks = tuple(float(v) for v in Ks)
         self.Kp = tuple(float(v) for v in Kp)
@@ -42,6 +48,7 @@ class SlidingGains:
         self.v_max = float(v_max)
         self.k_null = float(k_null)
         self.z_work = float(z_work)
+        self.z_scale = float(z_scale)
 
 
 def _sat_sign(s: float, phi: float) -> float:
@@ -52,8 +59,12 @@ def _sat_sign(s: float, phi: float) -> float:
 def sliding_torque(gn: SlidingGains, arm, q, qd, x, J, Jd, xdot, x_o, xd_o, xdd_o) -> tuple:
     """Eqs. (9), (10), (12). All arguments are float tuples; returns
     (tau0, tau1, tau2, s0, s1, s2, V, dx0, dx1). `arm` supplies M, C and g."""
-    J00, J01, J02, J10, J11, J12 = J
+    J00, J01, J02u, J10, J11, J12u = J
     Jd00, Jd01, Jd02, Jd10, Jd11, Jd12 = Jd
+    # Scaled joints q̃ = (θ1, θ2, z_scale·z): J̃ = J·diag(1, 1, 1/z_scale).
+    zs = gn.z_scale
+    J02, J12 = J02u / zs, J12u / zs
+    Jd02, Jd12 = Jd02 / zs, Jd12 / zs
     q1, q2 = q[1], q[2]
     qd0, qd1, qd2 = qd
     # Δx = x − x_o and Δẋ
@@ -73,9 +84,9 @@ def sliding_torque(gn: SlidingGains, arm, q, qd, x, J, Jd, xdot, x_o, xd_o, xdd_
     # Image-space reference velocity v_r = ẋ_o − sat(αΔx) and its derivative
     vr0, vr1 = xd_o[0] - sg0, xd_o[1] - sg1
     vrd0, vrd1 = xdd_o[0] - sgd0, xdd_o[1] - sgd1
-    # Null-space velocity that holds Z at its working height
-    qn2 = -gn.k_null * (q2 - gn.z_work)
-    qnd2 = -gn.k_null * qd2
+    # Null-space velocity that holds Z at its working height (scaled joints)
+    qn2 = -gn.k_null * (q2 - gn.z_work) * zs
+    qnd2 = -gn.k_null * qd2 * zs
     # e = v_r − J q̇_n, ė = v̇_r − J̇ q̇_n − J q̈_n
     e0, e1 = vr0 - J02 * qn2, vr1 - J12 * qn2
     ed0 = vrd0 - Jd02 * qn2 - J02 * qnd2
@@ -93,7 +104,7 @@ def sliding_torque(gn: SlidingGains, arm, q, qd, x, J, Jd, xdot, x_o, xd_o, xdd_
     p0 = J00 * ge0 + J10 * ge1
     p1 = J01 * ge0 + J11 * ge1
     p2 = J02 * ge0 + J12 * ge1
-    qr0, qr1, qr2 = p0, p1, qn2 + p2
+    qr0, qr1, qr2 = p0, p1, (qn2 + p2) / zs
     # q̈_r = q̈_n + J̇ᵀGe + JᵀG[ė − J(J̇ᵀGe) − J̇ p]
     m0 = Jd00 * ge0 + Jd10 * ge1
     m1 = Jd01 * ge0 + Jd11 * ge1
@@ -103,7 +114,7 @@ def sliding_torque(gn: SlidingGains, arm, q, qd, x, J, Jd, xdot, x_o, xd_o, xdd_
     gz0, gz1 = g00 * z0 + g01 * z1, g01 * z0 + g11 * z1
     qrd0 = m0 + J00 * gz0 + J10 * gz1
     qrd1 = m1 + J01 * gz0 + J11 * gz1
-    qrd2 = qnd2 + m2 + J02 * gz0 + J12 * gz1
+    qrd2 = (qnd2 + m2 + J02 * gz0 + J12 * gz1) / zs
     # eq. (9)
     s0, s1, s2 = qd0 - qr0, qd1 - qr1, qd2 - qr2
     # eq. (2) terms of the nominal model, closed form (cellctl.model.scara)
@@ -119,7 +130,7 @@ def sliding_torque(gn: SlidingGains, arm, q, qd, x, J, Jd, xdot, x_o, xd_o, xdd_
             + M11 * qrd0 + M12 * qrd1 + h * qd1 * qr0 + h * (qd0 + qd1) * qr1)
     tau1 = (-Ks1 * s1 - (J01 * kp0 + J11 * kp1) - kg * _sat_sign(s1, phi)
             + M12 * qrd0 + M22 * qrd1 - h * qd0 * qr0)
-    tau2 = (-Ks2 * s2 - (J02 * kp0 + J12 * kp1) - kg * _sat_sign(s2, phi)
+    tau2 = (-Ks2 * s2 - (J02u * kp0 + J12u * kp1) - kg * _sat_sign(s2, phi)
             + M33 * qrd2 + arm.g3)
     # eq. (12)
     V = 0.5 * (s0 * (M11 * s0 + M12 * s1) + s1 * (M12 * s0 + M22 * s1) + M33 * s2 * s2

@@ -1,0 +1,187 @@
+"""`cellctl sim SCENARIO`: one closed-loop run of the simulated cell (DESIGN.md 3.1, 3.2).
+
+Each 1 ms: camera frames due by now reach the estimator → the estimator predicts
+tips at now → TwoLevelController.step → torque and gripper to the world → one
+physics step. Events come from the world's ground truth (what physically
+happened: grasped, released, seated, lost_grip, escaped) plus the controller's
+`home` and any `fault`. The run ends when the gripper is home with every wire
+seated, or at `sim.max_time_s` with a `fault` event (timeout) — so no wire ever
+ends unseated without a fault.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from cellctl.config import CellConfig, load_config
+from cellctl.control import Decision, TwoLevelController
+from cellctl.vision.estimator import TipEstimator
+from sim_backend.camera_feed import TruthCameraFeed
+from sim_backend.scenarios import build
+from sim_backend.world import SimWorld
+
+
+@dataclass
+class Trace:
+    """What --plot and --record need, sampled at the camera rate."""
+
+    t: list = field(default_factory=list)
+    tips_px: list = field(default_factory=list)
+    tool_px: list = field(default_factory=list)
+    x_o: list = field(default_factory=list)
+    phase: list = field(default_factory=list)
+    tau: list = field(default_factory=list)
+
+
+@dataclass
+class RunResult:
+    summary: dict
+    trace: Trace
+    grooves_px: np.ndarray
+    colors: list
+
+
+def run(cfg: CellConfig, scenario: str, recipe_name: str | None = None, seed: int = 0,
+        vision: str = "truth", realtime: bool = False, trace: bool = False) -> RunResult:
+    if vision != "truth":
+        raise NotImplementedError(
+            "--vision pipeline needs the vision pipeline (issue 4), which has not landed; "
+            "use --vision truth")
+    recipe = cfg.load_recipe(recipe_name)
+    sc = build(scenario, cfg, recipe, seed)
+    world = SimWorld(cfg, recipe, sc.layout, seed=seed)
+    world.hands = sc.hands
+    for h in sc.hands:
+        world.on_event(lambda t, ev, h=h: h.trigger.arm(t, ev))
+    for f in sc.camera_faults:
+        world.on_event(lambda t, ev, f=f: f.trigger.arm(t, ev))
+    ctrl = TwoLevelController.from_config(cfg, recipe)
+    rng = np.random.default_rng([seed, 0xCA3E7A])
+    cam = cfg.camera
+    feed = TruthCameraFeed(world, cam.fps, cam.latency_s, cfg.sim.camera_latency_jitter_s,
+                           cfg.sim.camera_noise_px, rng, sc.camera_faults)
+    est = TipEstimator(recipe and len(recipe.wires), 1.0 / cam.fps)
+    tr = Trace()
+    n = len(recipe.wires)
+    max_tau = np.zeros(3)
+    ctrl_events: list[tuple[float, str, int | None]] = []
+    t_home = None
+    t_end = cfg.sim.max_time_s
+    wall0 = time.perf_counter()
+    t = 0.0
+    done = False
+    fault = None
+    while t < t_end and not done:
+        for t_cap, _fid, tips, truth in feed.poll(t):
+            est.update(t_cap, tips.tolist())
+            if trace:
+                tr.t.append(t_cap)
+                tr.tips_px.append(truth)
+                tr.tool_px.append(world.tool_px())
+                tr.x_o.append(ctrl.out.x_o)
+                tr.phase.append(ctrl.out.phase.value)
+                tr.tau.append(ctrl.out.tau)
+        q, qd = world.arm_state()
+        est.set_carrier(ctrl.carried_wire)
+        pos, vel = est.predict(t)
+        out = ctrl.step(t, q, qd, pos, world.gripper_closed, vel)
+        est.record_gripper(t, *out._x, *out._xd)
+        tau = out.tau_tuple
+        for j in range(3):
+            a = abs(tau[j])
+            if a > max_tau[j]:
+                max_tau[j] = a
+        world.write_torque(tau)
+        world.write_gripper(out.grip)
+        if out.event is not None:
+            kind, wire = out.event
+            if kind is Decision.HOME:
+                ctrl_events.append((round(t, 4), "home", None))
+                if all(world.seated()):
+                    t_home = t
+                    done = True
+            elif kind is Decision.FAULT:
+                fault = out.fault
+                ctrl_events.append((round(t, 4), "fault", None))
+                done = True
+        world.step()
+        t = world.t
+        if realtime:
+            lag = t - (time.perf_counter() - wall0)
+            if lag > 0.005:
+                time.sleep(lag)
+    wall = time.perf_counter() - wall0
+    seated = world.seated()
+    if not done:
+        fault = "timeout"
+        ctrl_events.append((round(t, 4), "fault", None))
+    events = [{"t": e.t, "kind": e.kind, "wire": recipe.colors[e.wire]} for e in world.events]
+    events += [{"t": te, "kind": k, "wire": None if w is None else recipe.colors[w]}
+               for te, k, w in ctrl_events]
+    events.sort(key=lambda e: e["t"])
+    order = [e["wire"] for e in events if e["kind"] == "seated"]
+    final_order = []
+    for w in reversed(order):          # the last seat of each wire, in time order
+        if w not in final_order:
+            final_order.insert(0, w)
+    grasps = sum(1 for e in events if e["kind"] == "grasped")
+    success = bool(all(seated) and t_home is not None)
+    summary = {
+        "scenario": scenario, "seed": seed, "recipe": recipe.name, "success": success,
+        "aligned_order": [w for w in final_order if seated[recipe.colors.index(w)]],
+        "events": events,
+        "cycle_time_s": round(t_home, 3) if t_home is not None else None,
+        "regrasps": max(0, grasps - n),
+        "realigns": sum(1 for e in events if e["kind"] == "escaped"),
+        "max_abs_torque_nm": [round(float(v), 3) for v in max_tau],
+        "sim_time_s": round(t, 3), "wall_time_s": round(wall, 3),
+        "vision": vision, "disturbance": sc.description, "fault": fault,
+        "frames_dropped": feed.dropped,
+    }
+    return RunResult(summary, tr, ctrl.grooves_px, recipe.colors)
+
+
+def main(args) -> int:
+    cfg = load_config(args.config)
+    try:
+        res = run(cfg, args.scenario, args.recipe, args.seed, args.vision, args.realtime,
+                  trace=bool(args.plot or args.record))
+    except NotImplementedError as e:
+        print(f"cellctl sim: {e}", file=sys.stderr)
+        return 2
+    s = res.summary
+    if args.plot:
+        from cellctl.plots import plot_errors
+
+        plot_errors(res, args.plot)
+    if args.record:
+        tr = res.trace
+        np.savez_compressed(args.record, t=np.array(tr.t), tips_px=np.array(tr.tips_px),
+                            tool_px=np.array(tr.tool_px), x_o=np.array(tr.x_o),
+                            tau=np.array(tr.tau), phase=np.array(tr.phase),
+                            grooves_px=res.grooves_px, colors=np.array(res.colors),
+                            summary=json.dumps(s))
+    if args.json:
+        print(json.dumps(s))
+    else:
+        ct = "—" if s["cycle_time_s"] is None else f"{s['cycle_time_s']:.2f} s"
+        print(f"{s['scenario']} seed {s['seed']} ({s['recipe']}): "
+              f"{'SUCCESS' if s['success'] else 'FAILED'}  cycle {ct}  "
+              f"sim {s['sim_time_s']:.2f} s in {s['wall_time_s']:.2f} s wall "
+              f"({s['sim_time_s'] / max(s['wall_time_s'], 1e-9):.1f}× real time)")
+        if s["disturbance"]:
+            print(f"  disturbance: {s['disturbance']}")
+        for e in s["events"]:
+            print(f"  {e['t']:7.3f}  {e['kind']:<10} {e['wire'] or ''}")
+        if s["fault"]:
+            print(f"  fault: {s['fault']}")
+    return 0 if s["success"] else 1
+
+
+__all__ = ["RunResult", "main", "math", "run"]

@@ -1,0 +1,1 @@
+"""Vision: from camera frames to wire-tip estimates for the 1 kHz loop."""

@@ -1,0 +1,127 @@
+"""Wire-tip estimator between 60 fps vision and the 1 kHz control loop.
+
+Per wire an α-β filter on the image position, driven by the camera's own capture
+timestamps: a detection that arrives 15 ms late still updates the state as of the
+moment it was exposed, and `predict(t)` extrapolates to the control instant, so
+the latency is compensated rather than seen as lag (DESIGN.md 7). A residual
+larger than `gate_px` restarts the track (the wire jumped: slipped or was pulled).
+A wire not detected in `stale_frames` consecutive frames is reported as NaN.
+
+Carried wire. While the gripper holds wire i (`set_carrier(i)`), the tip moves with
+the gripper, whose image position the loop knows every millisecond
+(`record_gripper`). The estimator then filters the offset between each detection
+and the gripper's position *at the detection's capture time* — a comparison with no
+latency in it — and predicts x_i(t) = x(t) + offset. Camera lag disappears from
+the held wire, and a wire that slips out shows as a growing offset at once.
+"""
+
+from __future__ import annotations
+
+import math
+
+
+class TipEstimator:
+    def __init__(self, n_wires: int, frame_period_s: float, alpha: float = 0.6,
+                 beta: float = 0.25, gate_px: float = 40.0, stale_frames: int = 6):
+        self.n = n_wires
+        self.period = frame_period_s
+        self.alpha, self.beta, self.gate = alpha, beta, gate_px
+        self.stale_s = stale_frames * frame_period_s
+        # Gripper image positions of the last ~0.25 s, one per control step (ring buffer).
+        self._ring = 256
+        self._gt = [-math.inf] * self._ring
+        self._gx = [0.0] * self._ring
+        self._gy = [0.0] * self._ring
+        self.reset()
+
+    def reset(self) -> None:
+        n = self.n
+        self.pos = [[math.nan, math.nan] for _ in range(n)]
+        self.vel = [[0.0, 0.0] for _ in range(n)]
+        self.t_meas = [-math.inf] * n   # capture time of each wire's state
+        self.t_seen = [-math.inf] * n   # capture time of its last detection
+        self.out_pos = [[math.nan, math.nan] for _ in range(n)]
+        self.out_vel = [[0.0, 0.0] for _ in range(n)]
+        self.carrier: int | None = None
+        self.offset = [0.0, 0.0]
+        self._offset_ok = False
+        self._gk = 0
+        self._g_now = (0.0, 0.0, 0.0, 0.0, 0.0)
+
+    def set_carrier(self, wire: int | None) -> None:
+        """The wire the gripper holds now (None: none)."""
+        if wire != self.carrier:
+            self.carrier = wire
+            self._offset_ok = False
+
+    def record_gripper(self, t: float, x: float, y: float, xd: float, yd: float) -> None:
+        """The gripper's image position and velocity at control time t."""
+        k = self._gk = (self._gk + 1) % self._ring
+        self._gt[k], self._gx[k], self._gy[k] = t, x, y
+        self._g_now = (t, x, y, xd, yd)
+
+    def _gripper_at(self, t: float) -> tuple[float, float] | None:
+        """The gripper's recorded image position at time t (linear interpolation)."""
+        k = self._gk
+        for _ in range(self._ring - 1):
+            j = (k - 1) % self._ring
+            if self._gt[j] <= t <= self._gt[k]:
+                span = self._gt[k] - self._gt[j]
+                f = (t - self._gt[j]) / span if span > 0 else 1.0
+                return (self._gx[j] + f * (self._gx[k] - self._gx[j]),
+                        self._gy[j] + f * (self._gy[k] - self._gy[j]))
+            k = j
+        return None
+
+    def update(self, t_capture: float, tips) -> None:
+        """One frame's detections, (N, 2) pixels, NaN rows for wires not seen."""
+        a, b = self.alpha, self.beta
+        for i, (zx, zy) in enumerate(tips):
+            if not (math.isfinite(zx) and math.isfinite(zy)):
+                continue
+            if i == self.carrier:
+                g = self._gripper_at(t_capture)
+                if g is not None:
+                    ox, oy = zx - g[0], zy - g[1]
+                    if self._offset_ok:
+                        self.offset[0] += a * (ox - self.offset[0])
+                        self.offset[1] += a * (oy - self.offset[1])
+                    else:
+                        self.offset[0], self.offset[1] = ox, oy
+                        self._offset_ok = True
+            p, v = self.pos[i], self.vel[i]
+            dt = t_capture - self.t_meas[i]
+            if not math.isfinite(p[0]) or dt <= 0 or dt > self.stale_s:
+                p[0], p[1], v[0], v[1] = zx, zy, 0.0, 0.0
+            else:
+                px, py = p[0] + v[0] * dt, p[1] + v[1] * dt
+                rx, ry = zx - px, zy - py
+                if rx * rx + ry * ry > self.gate * self.gate:
+                    p[0], p[1], v[0], v[1] = zx, zy, 0.0, 0.0
+                else:
+                    p[0], p[1] = px + a * rx, py + a * ry
+                    v[0] += b / dt * rx
+                    v[1] += b / dt * ry
+            self.t_meas[i] = t_capture
+            self.t_seen[i] = t_capture
+
+    def predict(self, t: float) -> tuple[list, list]:
+        """Positions and velocities at time t (preallocated lists, overwritten)."""
+        for i in range(self.n):
+            op, ov = self.out_pos[i], self.out_vel[i]
+            p, v = self.pos[i], self.vel[i]
+            if t - self.t_seen[i] > self.stale_s:
+                op[0] = op[1] = math.nan
+                ov[0] = ov[1] = 0.0
+                continue
+            if i == self.carrier and self._offset_ok:
+                tg, gx, gy, gxd, gyd = self._g_now
+                dt = t - tg   # the gripper was recorded after the last control step
+                op[0] = gx + gxd * dt + self.offset[0]
+                op[1] = gy + gyd * dt + self.offset[1]
+                ov[0], ov[1] = gxd, gyd
+                continue
+            dt = t - self.t_meas[i]
+            op[0], op[1] = p[0] + v[0] * dt, p[1] + v[1] * dt
+            ov[0], ov[1] = v[0], v[1]
+        return self.out_pos, self.out_vel

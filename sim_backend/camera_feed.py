@@ -1,0 +1,63 @@
+"""The camera as seen through ground truth ('--vision truth').
+
+Frames are exposed every 1/fps s; each carries the true wire tips projected through
+the camera, with pixel noise, and is delivered `latency_s` (± jitter) later, as a
+camera and its transport would. Camera faults (sim_backend.disturbances) drop
+frames, delay them, or hide one wire.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+
+import numpy as np
+
+from sim_backend.disturbances import CameraFault
+
+
+class TruthCameraFeed:
+    def __init__(self, world, fps: float, latency_s: float, jitter_s: float, noise_px: float,
+                 rng: np.random.Generator, faults: list[CameraFault] | None = None):
+        self.world = world
+        self.period = 1.0 / fps
+        self.latency = latency_s
+        self.jitter = jitter_s
+        self.noise = noise_px
+        self.rng = rng
+        self.faults = faults or []
+        self.next_capture = 0.0
+        self.frame_id = 0
+        self.pending: collections.deque = collections.deque()
+        self.dropped = 0
+
+    def poll(self, t: float) -> list[tuple[float, int, np.ndarray, np.ndarray]]:
+        """Frames delivered by time t: (t_capture, frame_id, tips_px, truth_px)."""
+        while t + 1e-12 >= self.next_capture:
+            self._capture(self.next_capture)
+            self.next_capture += self.period
+        out = []
+        while self.pending and self.pending[0][0] <= t + 1e-12:
+            out.append(self.pending.popleft()[1:])
+        return out
+
+    def _capture(self, t: float) -> None:
+        self.frame_id += 1
+        truth = self.world.tips_px()
+        tips = truth + self.rng.normal(0.0, self.noise, truth.shape)
+        latency = self.latency + self.rng.uniform(-self.jitter, self.jitter)
+        for f in self.faults:
+            if not f.active(t):
+                continue
+            if f.kind == "drop":
+                self.dropped += 1
+                return
+            if f.kind == "late":
+                latency += f.extra_latency_s
+            elif f.kind == "hide" and f.wire is not None:
+                tips[f.wire] = math.nan
+        item = (t + latency, t, self.frame_id, tips, truth)
+        # keep delivery order (a late frame delays the ones behind it, as a queue would)
+        if self.pending and self.pending[-1][0] > item[0]:
+            item = (self.pending[-1][0], *item[1:])
+        self.pending.append(item)
