@@ -114,6 +114,7 @@ class GripperLogicConfig(_Strict):
     seat_tol_px: PositiveFloat = 4.0  # release when the held wire is this near its groove
     lost_window_s: NonNegFloat = 0.05  # w_i must stay < 0.5 this long to call the wire lost
     escape_window_s: NonNegFloat = 0.03  # a_j must stay > 0.5 this long to call it escaped
+    max_regrasps: Annotated[int, Field(ge=0)] = 5  # losses of one wire before a fault
 
 
 class ControllerConfig(_Strict):
@@ -180,7 +181,7 @@ class ZenohConfig(_Strict):
 class SimWireConfig(_Strict):
     """Each wire: a planar chain of capsule segments (a deformable linear object)."""
 
-    length_m: PositiveFloat = 0.017
+    length_m: PositiveFloat = 0.020
     segments: Annotated[int, Field(ge=3, le=40)] = 8
     radius_m: PositiveFloat = 0.0005
     bend_stiffness_nm_rad: PositiveFloat = 9e-4  # per joint (≈ EI / segment length)

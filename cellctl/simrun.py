@@ -100,7 +100,7 @@ def run(cfg: CellConfig, scenario: str, recipe_name: str | None = None, seed: in
         world.write_torque(tau)
         world.write_gripper(out.grip)
         if out.event is not None:
-            kind, wire = out.event
+            kind = out.event[0]
             if kind is Decision.HOME:
                 ctrl_events.append((round(t, 4), "home", None))
                 if all(world.seated()):
@@ -174,7 +174,7 @@ def main(args) -> int:
         print(f"{s['scenario']} seed {s['seed']} ({s['recipe']}): "
               f"{'SUCCESS' if s['success'] else 'FAILED'}  cycle {ct}  "
               f"sim {s['sim_time_s']:.2f} s in {s['wall_time_s']:.2f} s wall "
-              f"({s['sim_time_s'] / max(s['wall_time_s'], 1e-9):.1f}× real time)")
+              f"({s['sim_time_s'] / max(s['wall_time_s'], 1e-9):.1f}x real time)")
         if s["disturbance"]:
             print(f"  disturbance: {s['disturbance']}")
         for e in s["events"]:

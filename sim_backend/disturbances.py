@@ -1,8 +1,9 @@
 """Disturbances of the simulated cell: an operator's hand pulling a wire, and
 camera faults (dropped frames, late frames, a wire hidden for a while).
 
-A `Hand` takes one wire's tip, moves it a few millimetres and lets go: pulled out of the gripper (experiment 2) it exceeds the
-clamp's holding force, pulled out of a groove (experiment 3) the retention force.
+A `Hand` takes one wire's tip, moves it a few millimetres and lets go: pulled out
+of the gripper (experiment 2) it exceeds the clamp's holding force, pulled out of
+a groove (experiment 3) the retention force.
 Each disturbance is armed by a trigger — a time, or an event of the world
 (e.g. the Green wire grasped) plus a delay.
 """

@@ -1,8 +1,9 @@
 """The groove fixture: a pressed-in wire is held until pulled out.
 
-A free (not held) wire tip that comes within `capture_radius_m` of an empty groove
-is caught by it; the world then holds the tip there with a constraint whose force
-may not exceed the retention force. Pulled harder, the wire escapes.
+A wire the gripper releases with its tip within `capture_radius_m` of an empty
+groove is pressed into it (the nearest); the world then holds the tip there with a
+constraint whose force may not exceed the retention force. Pulled harder, the wire
+escapes.
 """
 
 from __future__ import annotations
@@ -24,16 +25,20 @@ class GrooveFixture:
         self.groove_of: dict[int, int] = {}
 
     def capture(self, wire: int, tip_xy) -> int | None:
-        """Catch a free wire near an empty groove; returns the groove index."""
+        """Press a released wire into the nearest empty groove in reach; its index."""
         if wire in self.groove_of:
             return None
         r = self.cfg.capture_radius_m
+        best, best_d = None, r
         for j, (gx, gy) in enumerate(self.xy):
-            if self.occupant[j] is None and math.hypot(tip_xy[0] - gx, tip_xy[1] - gy) <= r:
-                self.occupant[j] = wire
-                self.groove_of[wire] = j
-                return j
-        return None
+            d = math.hypot(tip_xy[0] - gx, tip_xy[1] - gy)
+            if self.occupant[j] is None and d <= best_d:
+                best, best_d = j, d
+        if best is not None:
+            self.occupant[best] = wire
+            self.groove_of[wire] = best
+        return best
+
 
     def release(self, wire: int) -> int:
         j = self.groove_of.pop(wire)

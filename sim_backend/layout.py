@@ -69,7 +69,7 @@ def random_layout(cfg: CellConfig, recipe: Recipe, rng: np.random.Generator,
     rng.shuffle(offsets)
     wires = []
     for i, spec in enumerate(recipe.wires):
-        base = plane_point(cam, exit_px + [0.0, offsets[i]], z)
+        base = plane_point(cam, exit_px + np.array([0.0, offsets[i]]), z)
         to_groove = grooves[i] - base
         heading0 = math.atan2(to_groove[1], to_groove[0])
         for _attempt in range(200):

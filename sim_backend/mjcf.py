@@ -55,7 +55,7 @@ def build_mjcf(cfg: CellConfig, layout: CellLayout, arm: ScaraParams) -> str:
         <body name="quill" pos="{arm.l2} 0 -0.06">
           <joint name="z" type="slide" axis="0 0 1" damping="{dmp[2]}" frictionloss="{fr[2]}"
                  range="{zr[0] - 0.01} {zr[1] + 0.01}"/>
-          <inertial pos="0 0 0" mass="{arm.m3}" diaginertia="{max(arm.I3, 1e-6)} {max(arm.I3, 1e-6)} {max(arm.I3, 1e-6)}"/>
+          <inertial pos="0 0 0" mass="{arm.m3}" diaginertia="{_f([max(arm.I3, 1e-6)] * 3)}"/>
           <geom type="cylinder" fromto="0 0 0.004 0 0 0.05" size="0.004" {nocol} mass="0"/>
           <site name="tool" pos="0 0 0" size="0.0005"/>
         </body>

@@ -138,12 +138,17 @@ class SimWorld:
         self.data.eq_active[eq] = 1
 
     def _planar_force(self, eq: int) -> float:
+        """|x, y| of the force in an active connect constraint, from the last step.
+
+        MuJoCo puts equality rows first, three per active connect in id order, so the
+        rows are found by counting; the type/id check guards that assumption."""
         d = self.data
+        active = d.eq_active
+        r = 3 * int(active[:eq].sum())
+        if r + 1 < d.nefc and d.efc_type[r] == EQUALITY and d.efc_id[r] == eq:
+            return math.hypot(d.efc_force[r], d.efc_force[r + 1])
         rows = np.flatnonzero((d.efc_type == EQUALITY) & (d.efc_id == eq))
-        if len(rows) < 2:
-            return 0.0
-        f = d.efc_force[rows[:2]]
-        return math.hypot(f[0], f[1])
+        return math.hypot(*d.efc_force[rows[:2]]) if len(rows) >= 2 else 0.0
 
     def _tip_in_quill(self, i: int) -> np.ndarray:
         d = self.data
@@ -171,10 +176,17 @@ class SimWorld:
                     d.eq_active[self._eq_groove[i]] = 0
                 self._event("grasped", i)
         elif g.jaw is Jaw.OPENING and g.held is not None:
-            # The jaws part as soon as the valve switches: the wire is free.
+            # The jaws part as soon as the valve switches: the wire is free, and pressed
+            # into the groove it was brought to, if any (a groove catches only what the
+            # gripper presses in, not a loose wire sweeping across the fixture).
             i, g.held = g.held, None
             d.eq_active[self._eq_grip[i]] = 0
             self._event("released", i)
+            j = self.grooves.capture(i, tips[i])
+            if j is not None:
+                gx, gy = self.grooves.xy[j]
+                self._tie(self._eq_groove[i], (gx, gy, self.layout.z_m))
+                self._event("seated" if j == i else "misseated", i)
 
         # Forces of the last step against the clamp's and the grooves' limits.
         if g.held is not None and self._planar_force(self._eq_grip[g.held]) > g.hold_force_n:
@@ -186,13 +198,6 @@ class SimWorld:
                 self.grooves.release(i)
                 d.eq_active[self._eq_groove[i]] = 0
                 self._event("escaped" if j == i else "unseated", i)
-        for i in range(self.n_wires):
-            if g.held != i and i not in self.grooves.groove_of:
-                j = self.grooves.capture(i, tips[i])
-                if j is not None:
-                    gx, gy = self.grooves.xy[j]
-                    self._tie(self._eq_groove[i], (gx, gy, self.layout.z_m))
-                    self._event("seated" if j == i else "misseated", i)
         self._hands(t, tips)
         mujoco.mj_step(self.model, d)
         self.t = t + self.dt

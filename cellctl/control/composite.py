@@ -7,10 +7,17 @@ Eq. (8) is written for four wires; the same nested product extends to any N (a L
 cable's eight). Its time derivative ẋ_o is computed analytically from ẇ_i, ȧ_i
 and ẋ_i as the paper does below eq. (5) and eq. (8).
 
+For the held wire, x in eq. (3) is where the gripper holds it: the tool point less
+the grasp offset frozen when manipulation started (`held`, `hox`, `hoy`). A jaw
+catches a tip up to a capture radius off its centre; measured from the tool point,
+such a wire would sit in w_i's transition band for the whole move.
+
 Two gates, set by the gripper sequencer, hold the transitions that the paper's
 weights would otherwise make before the valve has switched (DESIGN.md 7):
 `grip_ok[i]` False keeps w_i = 0 (grasping, not manipulating, until the gripper is
 closed); `hold[i]` True keeps a_i = 1 (wire i stays the target until it is released).
+A third, `blocked[i]` True, sets a_i = 0: wire i's groove is occupied by another
+wire, so the chain passes on until that wire has been carried to its own groove.
 """
 
 from __future__ import annotations
@@ -37,8 +44,9 @@ class CompositeState:
 
 def evaluate(st: CompositeState, x: float, y: float, xd: float, yd: float,
              wires: list, wires_vel: list, grooves: list, home: tuple[float, float],
-             grip_ok: list, hold: list,
-             delta_I: float, kappa_I: float, delta_II: float, kappa_II: float) -> None:
+             grip_ok: list, hold: list, blocked: list,
+             delta_I: float, kappa_I: float, delta_II: float, kappa_II: float,
+             held: int = -1, hox: float = 0.0, hoy: float = 0.0) -> None:
     """Eqs. (3)–(8) and ẋ_o into `st`. (x, y), (xd, yd): gripper image point and velocity."""
     dI2, dII2 = delta_I * delta_I, delta_II * delta_II
     raw_w, raw_a, w_used, a_used, betas = st.raw_w, st.raw_a, st.w, st.a, st.beta
@@ -49,6 +57,9 @@ def evaluate(st: CompositeState, x: float, y: float, xd: float, yd: float,
             zip(wires, wires_vel, grooves, strict=True)):
         # eq. (3)-(4): grasp status of wire i. Outside the region (f_i ≥ 0) w_i = 0.
         ex, ey = x - wx, y - wy
+        if i == held:
+            ex -= hox
+            ey -= hoy
         r2 = ex * ex + ey * ey
         if r2 >= dI2:
             w = 0.0
@@ -77,6 +88,8 @@ def evaluate(st: CompositeState, x: float, y: float, xd: float, yd: float,
         raw_a[i] = a
         if hold[i]:
             a, adot = 1.0, 0.0
+        elif blocked[i]:
+            a, adot = 0.0, 0.0
         else:
             adot = da * 2.0 * (hx * wvx + hy * wvy)
         a_used[i] = a

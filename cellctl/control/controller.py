@@ -108,6 +108,8 @@ class TwoLevelController:
         v_ff = gains.v_max if cc.feedforward_max_px_s is None else cc.feedforward_max_px_s
         self._vff2 = v_ff * v_ff
         self._targets = list(self._grooves)
+        # another wire this near a groove occupies it (the groove's mouth, κ_II·δ_II)
+        self._block_r2 = (cc.kappa_II * cc.delta_II_px) ** 2
         self._dt_nominal = 1.0 / cfg.loop.rate_hz
         self.seq = GripSequencer(self.n_wires, cc.grip)
         self._st = CompositeState(self.n_wires)
@@ -141,7 +143,10 @@ class TwoLevelController:
         self._fault: str | None = None
         self._switches_seen = -1
         self._grasp_off = [0.0, 0.0]
-        self._held_seen: int | None = None
+        self._grasp_off0 = (0.0, 0.0)
+        self._manip_seen = False
+        self._blocked = [False] * n
+        self._any_blocked = False
         self.seq.reset()
 
     # ---- one 1 kHz cycle ----------------------------------------------------------
@@ -167,12 +172,17 @@ class TwoLevelController:
         seq = self.seq
         targets = self._grooves
         held = seq.held
-        if held != self._held_seen:
-            self._held_seen = held
-            if held is not None:
+        hidx, hox, hoy = -1, 0.0, 0.0
+        manip = held is not None and seq.grip_ok[held]
+        if manip != self._manip_seen:
+            # Manipulation starts (or ends): freeze the grasp offset x − x_i.
+            self._manip_seen = manip
+            if manip:
                 wp = self._wire_pos[held]
-                self._grasp_off[0], self._grasp_off[1] = u - wp[0], v - wp[1]
-        if held is not None and seq.grip_ok[held]:
+                self._grasp_off0 = (u - wp[0], v - wp[1])
+                self._grasp_off[0], self._grasp_off[1] = self._grasp_off0
+        if manip:
+            hidx, (hox, hoy) = held, self._grasp_off0
             # Paper Sec. IV: "an offsetted desired position". The gripper holds the wire
             # a few px from its tool point; aim the gripper so that the *wire* lands on
             # x_di: x_di + (x − x_i), the grasp offset filtered over `grasp_offset_filter_s`.
@@ -184,8 +194,10 @@ class TwoLevelController:
             gx, gy = self._grooves[held]
             targets = self._targets
             targets[held] = (gx + off[0], gy + off[1])
+        self._update_blocked(st.target, held)
         evaluate(st, u, v, ud, vd, self._wire_pos, self._wire_vel, targets, self._home,
-                 seq.grip_ok, seq.hold, self._dI, self._kI, self._dII, self._kII)
+                 seq.grip_ok, seq.hold, self._blocked, self._dI, self._kI, self._dII,
+                 self._kII, hidx, hox, hoy)
         if targets is not self._grooves:
             targets[held] = self._grooves[held]
         # The feed-forward ẋ_o is limited like sat(αΔx): inside a weight's transition
@@ -217,6 +229,9 @@ class TwoLevelController:
             acc[1] = am if f1 > am else (-am if f1 < -am else f1)
         prev[0], prev[1] = xdo0, xdo1
 
+        if seq.fault is not None:
+            self._fault = seq.fault
+            return self._faulted(out, t)
         r = sliding_torque(self.gains, self.robot.arm, (q0, q1, q2), (qd0, qd1, qd2), (u, v),
                            J, Jd, (ud, vd), st.x_o, st.xd_o, self._xddo)
         tau, ok = limit_torque(r[:3], self._tau_max)
@@ -240,6 +255,28 @@ class TwoLevelController:
         out.event = event
         out.fault = None
         return out
+
+    def _update_blocked(self, target: int | None, held: int | None) -> None:
+        """Mark the target's groove blocked when another wire lies in it (and clear
+        marks whose groove has come free). Only the target and marked wires are looked
+        at, so a step costs O(N) distance checks, not O(N²)."""
+        blocked, wires, grooves, r2 = self._blocked, self._wire_pos, self._grooves, self._block_r2
+        cand = [i for i in range(self.n_wires) if blocked[i]] if self._any_blocked else []
+        if target is not None and target != held and not blocked[target]:
+            cand.append(target)
+        any_b = False
+        for i in cand:
+            gx, gy = grooves[i]
+            occupied = False
+            for j, (wx, wy) in enumerate(wires):
+                if j != i and self._known[j]:
+                    dx, dy = wx - gx, wy - gy
+                    if dx * dx + dy * dy <= r2:
+                        occupied = True
+                        break
+            blocked[i] = occupied
+            any_b = any_b or occupied
+        self._any_blocked = any_b or (self._any_blocked and any(blocked))
 
     def _faulted(self, out: ControlOutput, t: float) -> ControlOutput:
         first = out.phase is not Phase.FAULT

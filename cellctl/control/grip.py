@@ -43,6 +43,9 @@ class GripSequencer:
         self.realign_since: float | None = None
         self.escape_since: list[float | None] = [None] * self.n
         self.home_reported = False
+        self.losses = [0] * self.n  # lost grips per wire in this cable
+        self.seats = [0] * self.n   # times each wire was released at its groove
+        self.fault: str | None = None
         self.switches = 0  # counts gate changes: x_o may step there (no derivative across)
         for i in range(self.n):
             self.grip_ok[i] = False
@@ -138,6 +141,11 @@ class GripSequencer:
                     self.lost_since = t
                 elif t - self.lost_since >= cfg.lost_window_s:
                     self._let_go(t, Phase.RECOVER)
+                    self.losses[i] += 1
+                    if self.losses[i] > cfg.max_regrasps:
+                        # The wire keeps slipping (out of reach, damaged, caught): stop
+                        # rather than loop; the supervisor reports it to the operator.
+                        self.fault = f"regrasp_limit:{i}"
                     return (Decision.LOST_GRIP, i)
             else:
                 self.lost_since = None
@@ -156,6 +164,11 @@ class GripSequencer:
                 # The target this step was chosen with the hold gate still on: the next
                 # grasp is decided next step, by eq. (8) without it.
                 self.seated[i] = True
+                self.seats[i] += 1
+                if self.seats[i] > cfg.max_regrasps + 1:
+                    # Released at its groove again and again, yet it never stays (groove
+                    # blocked or damaged, wire too short): stop instead of looping.
+                    self.fault = f"reseat_limit:{i}"
                 self._let_go(t, Phase.GRASP)
                 return (Decision.SEATED, i)
             return event
