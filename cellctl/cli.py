@@ -29,6 +29,11 @@ def _cmd_bench(args) -> int:
         from cellctl.bench import controller as b
 
         res = b.run(cfg, steps=args.steps)
+    elif args.what == "cycle":
+        from cellctl.bench import cycle as b
+
+        res = b.run(args.config, recipe=args.recipe or cfg.recipe, seeds=args.seeds,
+                    scenario=args.scenario, jobs=args.jobs)
     else:
         print(f"cellctl bench {args.what}: not built yet (see the open issues)", file=sys.stderr)
         return 2
@@ -60,6 +65,10 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--config", default=str(DEFAULT_CONFIG))
     b.add_argument("--json", action="store_true")
     b.add_argument("--steps", type=int, default=100_000, help="controller: steps per recipe")
+    b.add_argument("--seeds", type=int, default=200, help="cycle: cables (seeds) to run")
+    b.add_argument("--recipe", default=None, help="cycle: recipe (default: the config's)")
+    b.add_argument("--scenario", default="random", choices=["exp1", "exp2", "exp3", "random"])
+    b.add_argument("--jobs", type=int, default=1, help="cycle: worker processes")
     b.set_defaults(func=_cmd_bench)
 
     s = sub.add_parser("sim", help="one closed-loop run of the simulated cell")
@@ -83,6 +92,9 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as e:
         print(str(e), file=sys.stderr)
         return 1
+    except BrokenPipeError:  # `cellctl sim exp1 | head`: the reader left, not an error
+        sys.stderr.close()
+        return 0
 
 
 if __name__ == "__main__":

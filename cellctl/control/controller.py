@@ -110,6 +110,7 @@ class TwoLevelController:
         self._targets = list(self._grooves)
         # another wire this near a groove occupies it (the groove's mouth, κ_II·δ_II)
         self._block_r2 = (cc.kappa_II * cc.delta_II_px) ** 2
+        self._unblock_r2 = 2.25 * self._block_r2
         self._dt_nominal = 1.0 / cfg.loop.rate_hz
         self.seq = GripSequencer(self.n_wires, cc.grip)
         self._st = CompositeState(self.n_wires)
@@ -147,6 +148,8 @@ class TwoLevelController:
         self._manip_seen = False
         self._blocked = [False] * n
         self._any_blocked = False
+        self._frozen = False
+        self._freeze_at = (0.0, 0.0)
         self.seq.reset()
 
     # ---- one 1 kHz cycle ----------------------------------------------------------
@@ -200,6 +203,19 @@ class TwoLevelController:
                  self._kII, hidx, hox, hoy)
         if targets is not self._grooves:
             targets[held] = self._grooves[held]
+        # Eq. (8) prefers another wire while one is in the jaws: hold still while the
+        # sequencer decides to let go, so the held wire is dropped here rather than
+        # dragged on towards the new target (across other grooves).
+        freeze = (held is not None and st.target != held
+                  and (seq.phase is Phase.MANIPULATE or seq.phase is Phase.CLOSE))
+        if freeze:
+            st.x_o[0], st.x_o[1] = self._freeze_at if self._frozen else (u, v)
+            st.xd_o[0] = st.xd_o[1] = 0.0
+            if not self._frozen:
+                self._freeze_at = (u, v)
+        if freeze != self._frozen:
+            self._frozen = freeze
+            self._switches_seen = -1   # restart the ẍ_o filter
         # The feed-forward ẋ_o is limited like sat(αΔx): inside a weight's transition
         # band ẇ_i(x_di − x_i) of eq. (5) can reach 10⁴ px/s when the tip lags the gripper.
         xdo0, xdo1 = st.xd_o
@@ -259,17 +275,23 @@ class TwoLevelController:
     def _update_blocked(self, target: int | None, held: int | None) -> None:
         """Mark the target's groove blocked when another wire lies in it (and clear
         marks whose groove has come free). Only the target and marked wires are looked
-        at, so a step costs O(N) distance checks, not O(N²)."""
-        blocked, wires, grooves, r2 = self._blocked, self._wire_pos, self._grooves, self._block_r2
+        at, so a step costs O(N) distance checks, not O(N²). A mark is set within
+        κ_II·δ_II by a wire that is not held (a held one is passing through on its way
+        to its own groove), and cleared only when every other wire, held or not, is
+        beyond 1.5 times that — so the blocker carried away clears it, and noise at the
+        edge cannot make it flicker."""
+        blocked, wires, grooves = self._blocked, self._wire_pos, self._grooves
         cand = [i for i in range(self.n_wires) if blocked[i]] if self._any_blocked else []
         if target is not None and target != held and not blocked[target]:
             cand.append(target)
         any_b = False
         for i in cand:
             gx, gy = grooves[i]
+            was = blocked[i]
+            r2 = self._unblock_r2 if was else self._block_r2
             occupied = False
             for j, (wx, wy) in enumerate(wires):
-                if j != i and self._known[j]:
+                if j != i and (was or j != held) and self._known[j]:
                     dx, dy = wx - gx, wy - gy
                     if dx * dx + dy * dy <= r2:
                         occupied = True

@@ -1,0 +1,68 @@
+"""`cellctl bench cycle`: the closed loop over many seeds of the `random` scenario.
+
+Each seed is a different cable (sheath position, wire shapes) with at least one
+disturbance. Prints the success rate, cycle-time median and tail, cables per hour
+at the median, and how much faster than real time the loop ran (one core per job).
+"""
+
+from __future__ import annotations
+
+import os
+from concurrent.futures import ProcessPoolExecutor
+
+import numpy as np
+
+from cellctl.config import load_config
+
+
+def _one(args) -> dict:
+    config_path, scenario, recipe, seed = args
+    from cellctl.simrun import run
+
+    s = run(load_config(config_path), scenario, recipe, seed).summary
+    unseated_without_fault = (not s["success"]) and not any(
+        e["kind"] == "fault" for e in s["events"])
+    return {"seed": seed, "success": s["success"], "cycle_time_s": s["cycle_time_s"],
+            "rt": s["sim_time_s"] / max(s["wall_time_s"], 1e-9), "fault": s["fault"],
+            "silent_failure": unseated_without_fault}
+
+
+def run(config_path: str, recipe: str = "usb4", seeds: int = 200, scenario: str = "random",
+        jobs: int = 1, first_seed: int = 0) -> dict:
+    tasks = [(config_path, scenario, recipe, s) for s in range(first_seed, first_seed + seeds)]
+    if jobs > 1:
+        with ProcessPoolExecutor(max_workers=jobs) as ex:
+            rows = list(ex.map(_one, tasks, chunksize=4))
+    else:
+        rows = [_one(t) for t in tasks]
+    ok = [r for r in rows if r["success"]]
+    ct = np.array([r["cycle_time_s"] for r in ok]) if ok else np.array([np.nan])
+    rt = np.array([r["rt"] for r in rows])
+    med = float(np.median(ct))
+    return {
+        "bench": "cycle", "recipe": recipe, "scenario": scenario, "seeds": seeds,
+        "success_rate": round(len(ok) / len(rows), 4),
+        "cycle_time_s": {"median": round(med, 3), "p95": round(float(np.percentile(ct, 95)), 3),
+                         "max": round(float(np.max(ct)), 3)},
+        "cables_per_hour": round(3600.0 / med, 1) if ok else 0.0,
+        "realtime_factor": {"median": round(float(np.median(rt)), 1),
+                            "min": round(float(np.min(rt)), 1)},
+        "failures": [{"seed": r["seed"], "fault": r["fault"]} for r in rows if not r["success"]],
+        "silent_failures": sum(r["silent_failure"] for r in rows),
+        "jobs": jobs, "cpus": os.cpu_count(),
+    }
+
+
+def render(res: dict) -> str:
+    c = res["cycle_time_s"]
+    lines = [f"cycle bench: {res['scenario']}, {res['seeds']} seeds, recipe {res['recipe']}",
+             f"  success            {100 * res['success_rate']:.2f} %  "
+             f"({len(res['failures'])} failed, {res['silent_failures']} without a fault event)",
+             f"  cycle time         median {c['median']:.2f} s   p95 {c['p95']:.2f} s   "
+             f"max {c['max']:.2f} s",
+             f"  cables per hour    {res['cables_per_hour']:.0f} (at the median)",
+             f"  faster than real   median {res['realtime_factor']['median']:.1f}x   "
+             f"min {res['realtime_factor']['min']:.1f}x  (one core per job, {res['jobs']} jobs)"]
+    for f in res["failures"][:10]:
+        lines.append(f"  failed: seed {f['seed']} ({f['fault']})")
+    return "\n".join(lines)

@@ -1,0 +1,94 @@
+"""`cellctl sim`: the paper's three experiments and randomized cables, in MuJoCo."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from cellctl.simrun import run
+
+
+def kinds(s, wire=None):
+    return [(e["kind"], e["wire"]) for e in s["events"] if wire is None or e["wire"] == wire]
+
+
+@pytest.fixture(scope="module")
+def exp(cfg):
+    return {name: run(cfg, name, seed=0).summary for name in ("exp1", "exp2", "exp3")}
+
+
+def test_exp1_seats_all_four_in_colour_order(exp):
+    s = exp["exp1"]
+    assert s["success"] and s["fault"] is None
+    assert s["aligned_order"] == ["red", "white", "green", "black"]
+    seated = [w for k, w in kinds(s) if k == "seated"]
+    assert seated == ["red", "white", "green", "black"]
+    assert kinds(s)[-1] == ("home", None)
+    assert s["regrasps"] == 0 and s["realigns"] == 0
+
+
+def test_exp2_green_lost_then_regrasped_and_seated(exp):
+    s = exp["exp2"]
+    g = kinds(s, "green")
+    assert ("lost_grip", "green") in g
+    after = g[g.index(("lost_grip", "green")):]
+    assert after.index(("grasped", "green")) < after.index(("seated", "green"))
+    assert s["success"] and s["regrasps"] >= 1
+
+
+def test_exp3_red_escapes_and_is_reseated_before_black_is_grasped(exp):
+    s = exp["exp3"]
+    ev = kinds(s)
+    k = ev.index(("escaped", "red"))
+    after = ev[k:]
+    assert after.index(("seated", "red")) < after.index(("grasped", "black"))
+    assert s["success"] and s["realigns"] >= 1
+
+
+def test_lan8_seats_eight_wires_in_t568b_order(cfg):
+    s = run(cfg, "exp1", "lan8", seed=1).summary
+    assert s["success"]
+    assert s["aligned_order"] == ["white-orange", "orange", "white-green", "blue",
+                                  "white-blue", "green", "white-brown", "brown"]
+
+
+def test_random_is_reproducible_to_the_event(cfg):
+    a = run(cfg, "random", seed=17).summary
+    b = run(cfg, "random", seed=17).summary
+    assert a["events"] == b["events"] and a["disturbance"] == b["disturbance"]
+    assert a["disturbance"]  # at least one disturbance
+    c = run(cfg, "random", seed=18).summary
+    assert c["events"] != a["events"]
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_no_wire_ends_unseated_without_a_fault(cfg, seed):
+    s = run(cfg, "random", seed=100 + seed).summary
+    assert s["success"] or any(e["kind"] == "fault" for e in s["events"])
+
+
+def test_cli_json_and_plot(tmp_path, root):
+    png = tmp_path / "exp1.png"
+    rec = tmp_path / "exp1.npz"
+    r = subprocess.run([sys.executable, "-m", "cellctl.cli", "sim", "exp1", "--json",
+                        "--plot", str(png), "--record", str(rec)],
+                       capture_output=True, text=True, cwd=root)
+    assert r.returncode == 0, r.stderr
+    s = json.loads(r.stdout)
+    for key in ("scenario", "seed", "recipe", "success", "aligned_order", "events",
+                "cycle_time_s", "regrasps", "realigns", "max_abs_torque_nm", "sim_time_s",
+                "wall_time_s"):
+        assert key in s
+    assert s["events"][0].keys() == {"t", "kind", "wire"}
+    assert png.stat().st_size > 20_000 and png.read_bytes()[:4] == b"\x89PNG"
+    import numpy as np
+
+    data = np.load(rec)
+    assert data["tips_px"].shape[1:] == (4, 2) and len(data["t"]) > 100
+
+
+def test_pipeline_vision_says_it_is_not_built_yet(root):
+    r = subprocess.run([sys.executable, "-m", "cellctl.cli", "sim", "exp1", "--vision",
+                        "pipeline"], capture_output=True, text=True, cwd=root)
+    assert r.returncode == 2 and "vision pipeline" in r.stderr

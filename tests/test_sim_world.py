@@ -1,0 +1,111 @@
+"""The simulated cell's physics (MuJoCo): gripper, clamp, grooves, wires, model error."""
+
+import numpy as np
+import pytest
+
+from cellctl.model.scara import ScaraParams
+from sim_backend.disturbances import Hand, Trigger
+from sim_backend.gripper import Jaw
+from sim_backend.scenarios import build
+from sim_backend.world import SimWorld
+
+
+@pytest.fixture
+def world(cfg):
+    recipe = cfg.load_recipe()
+    return SimWorld(cfg, recipe, build("exp1", cfg, recipe, 0).layout, seed=0)
+
+
+def hold_arm_at(world, target_xy, steps, close_at=None):
+    """A stiff joint-space PD that puts the tool point over target_xy (no controller)."""
+    from cellctl.model.scara import ScaraArm
+
+    arm = ScaraArm(world.arm_params)
+    q_goal = arm.ik(target_xy[0], target_xy[1], world.cfg.controller.z_work_m)
+    for k in range(steps):
+        q, qd = world.arm_state()
+        tau = 60.0 * (q_goal - q) - 8.0 * qd
+        tau[2] = 800.0 * (q_goal[2] - q[2]) - 40.0 * qd[2] + world.arm_params.m3 * 9.81
+        world.write_torque(np.clip(tau, -np.array([12, 6, 30]), [12, 6, 30]))
+        if close_at is not None and k == close_at:
+            world.write_gripper(True)
+        world.step()
+
+
+def test_wires_are_chains_that_rest_where_they_lie(world, cfg):
+    pts = world.wire_points_xy(0)
+    assert len(pts) == cfg.sim.wire.segments + 1
+    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    assert np.allclose(seg, cfg.sim.wire.length_m / cfg.sim.wire.segments, rtol=1e-6)
+    tips0 = world.tips_px().copy()
+    hold_arm_at(world, world.layout.home_xy, 300)
+    assert np.allclose(world.tips_px(), tips0, atol=1e-3)   # loose wires stay put
+
+
+def test_true_dynamics_differ_from_the_nominal_model(world, cfg):
+    nominal = ScaraParams.from_config(cfg.robot)
+    true = world.arm_params
+    rel = [abs(getattr(true, k) / getattr(nominal, k) - 1) for k in ("m1", "m2", "m3", "I1")]
+    assert max(rel) > 1e-3 and max(rel) <= 3 * cfg.sim.param_error + 1e-12
+
+
+def test_valve_timing_and_sensor(world, cfg):
+    g = world.gripper
+    world.write_gripper(True)
+    steps = round(cfg.sim.gripper.close_time_s / world.dt)
+    for _ in range(steps - 1):
+        world.step()
+        assert not world.gripper_closed
+    for _ in range(3):
+        world.step()
+    assert world.gripper_closed and g.jaw is Jaw.CLOSED
+
+
+def test_grasp_carry_and_slip_when_pulled_harder_than_the_clamp_holds(world):
+    tip = world.tips_xy()[0].copy()
+    hold_arm_at(world, tip, 1000, close_at=800)
+    assert world.gripper.held == 0
+    assert [e.kind for e in world.events] == ["grasped"]
+    # carry it 3 mm: the tip moves with the tool (keeping its grasp offset)
+    tool0 = world.data.site_xpos[world._tool, :2].copy()
+    tip0 = world.tips_xy()[0].copy()
+    hold_arm_at(world, tip + [0.003, 0.0], 800)
+    moved_tool = world.data.site_xpos[world._tool, :2] - tool0
+    moved_tip = world.tips_xy()[0] - tip0
+    assert np.linalg.norm(moved_tip) > 0.0025
+    # it stays between the jaws (the grasp offset turns with the quill as the arm moves)
+    gap = np.linalg.norm(world.tips_xy()[0] - world.data.site_xpos[world._tool, :2])
+    assert gap < world.cfg.sim.gripper.capture_radius_m
+    assert np.linalg.norm(moved_tip - moved_tool) < 5e-4
+    # an operator's hand pulls it 5 mm away: more than friction × 3.7 N → it slips out
+    world.hands = [Hand(0, (-0.005, 0.0), Trigger(at_s=world.t))]
+    hold_arm_at(world, tip + [0.003, 0.0], 200)
+    assert world.events[-1].kind == "lost_grip" and world.gripper.held is None
+
+
+def test_jaws_miss_a_wire_when_closing_while_moving(world):
+    tip = world.tips_xy()[0].copy()
+    hold_arm_at(world, tip + [0.004, 0.0], 400)
+    # sweep across the tip while the valve shuts
+    for k in range(80):
+        world.write_torque([2.0 if k < 40 else -2.0, 0.0, world.arm_params.m3 * 9.81])
+        if k == 20:
+            world.write_gripper(True)
+        world.step()
+    assert world.gripper.held is None
+
+
+def test_groove_holds_until_pulled_out(world):
+    groove = world.layout.grooves_xy[0]
+    tip = world.tips_xy()[0].copy()
+    hold_arm_at(world, tip, 1000, close_at=800)
+    hold_arm_at(world, groove, 1500)
+    world.write_gripper(False)
+    hold_arm_at(world, groove, 100)
+    kinds = [e.kind for e in world.events]
+    assert kinds[-2:] == ["released", "seated"] and world.seated()[0]
+    hold_arm_at(world, world.layout.home_xy, 600)    # the groove keeps it while we leave
+    assert world.seated()[0]
+    world.hands = [Hand(0, (-0.003, -0.002), Trigger(at_s=world.t))]
+    hold_arm_at(world, world.layout.home_xy, 300)
+    assert world.events[-1].kind == "escaped" and not world.seated()[0]
