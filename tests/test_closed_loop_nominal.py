@@ -160,3 +160,35 @@ def test_vdot_equals_eq14_at_random_states(cfg):
         assert numeric == pytest.approx(predicted, rel=1e-4, abs=1e-6)
         checked += 1
     assert checked == 60
+
+
+def test_a_wire_lying_in_another_groove_is_moved_first(cfg):
+    """Green lies in White's groove: White is skipped (blocked) until Green is seated."""
+    ctrl = TwoLevelController.from_config(cfg)
+    wires0 = WIRES0.copy()
+    wires0[2] = ctrl.grooves_px[1] + [3.0, -2.0]
+    log, wires = run_point_wires(ctrl, wires0, t_end=6.0)
+    assert [i for _, i in decisions(log, "seated")] == [0, 2, 1, 3]
+    tol = cfg.controller.grip.seat_tol_px
+    assert np.all(np.linalg.norm(wires - ctrl.grooves_px, axis=1) <= tol)
+
+
+def test_a_wire_that_keeps_slipping_ends_in_a_named_fault(cfg):
+    ctrl = TwoLevelController.from_config(cfg)
+    state = {"since": None}
+
+    def slippery_white(t, wires, held):
+        if held == 1:
+            state["since"] = state["since"] or t
+            if t - state["since"] > 0.08:
+                state["since"] = None
+                wires[1] += np.array([-60.0, 30.0])
+                return None
+        return held
+
+    log, _ = run_point_wires(ctrl, WIRES0, t_end=10.0, disturb=slippery_white)
+    lost = decisions(log, "lost_grip")
+    # max_regrasps re-grasps are allowed; the loss after them is reported as the fault
+    assert len(lost) == cfg.controller.grip.max_regrasps and {i for _, i in lost} == {1}
+    assert decisions(log, "fault")
+    assert ctrl.out.fault == "regrasp_limit:1" and np.all(ctrl.out.tau == 0.0)

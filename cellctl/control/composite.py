@@ -16,8 +16,10 @@ Two gates, set by the gripper sequencer, hold the transitions that the paper's
 weights would otherwise make before the valve has switched (DESIGN.md 7):
 `grip_ok[i]` False keeps w_i = 0 (grasping, not manipulating, until the gripper is
 closed); `hold[i]` True keeps a_i = 1 (wire i stays the target until it is released).
-A third, `blocked[i]` True, sets a_i = 0: wire i's groove is occupied by another
-wire, so the chain passes on until that wire has been carried to its own groove.
+A third, `skip[i]` True, sets a_i = 0: wire i's groove is occupied by another wire
+(the chain passes on until that wire has been carried to its own groove), or wire
+i is deferred while a lower-priority wire is in the jaws (only an escaped wire
+interrupts the wire being handled: the paper's suspension).
 """
 
 from __future__ import annotations
@@ -44,7 +46,7 @@ class CompositeState:
 
 def evaluate(st: CompositeState, x: float, y: float, xd: float, yd: float,
              wires: list, wires_vel: list, grooves: list, home: tuple[float, float],
-             grip_ok: list, hold: list, blocked: list,
+             grip_ok: list, hold: list, blocked: list, deferred: list,
              delta_I: float, kappa_I: float, delta_II: float, kappa_II: float,
              held: int = -1, hox: float = 0.0, hoy: float = 0.0) -> None:
     """Eqs. (3)–(8) and ẋ_o into `st`. (x, y), (xd, yd): gripper image point and velocity."""
@@ -88,7 +90,7 @@ def evaluate(st: CompositeState, x: float, y: float, xd: float, yd: float,
         raw_a[i] = a
         if hold[i]:
             a, adot = 1.0, 0.0
-        elif blocked[i]:
+        elif blocked[i] or deferred[i]:
             a, adot = 0.0, 0.0
         else:
             adot = da * 2.0 * (hx * wvx + hy * wvy)

@@ -199,7 +199,7 @@ class TwoLevelController:
             targets[held] = (gx + off[0], gy + off[1])
         self._update_blocked(st.target, held)
         evaluate(st, u, v, ud, vd, self._wire_pos, self._wire_vel, targets, self._home,
-                 seq.grip_ok, seq.hold, self._blocked, self._dI, self._kI, self._dII,
+                 seq.grip_ok, seq.hold, self._blocked, seq.defer, self._dI, self._kI, self._dII,
                  self._kII, hidx, hox, hoy)
         if targets is not self._grooves:
             targets[held] = self._grooves[held]

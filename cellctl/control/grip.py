@@ -30,6 +30,7 @@ class GripSequencer:
         self.seat_r2 = cfg.seat_tol_px ** 2
         self.grip_ok = [False] * n_wires
         self.hold = [False] * n_wires
+        self.defer = [False] * n_wires
         self.reset()
 
     def reset(self) -> None:
@@ -50,6 +51,7 @@ class GripSequencer:
         for i in range(self.n):
             self.grip_ok[i] = False
             self.hold[i] = False
+            self.defer[i] = False
 
     def _let_go(self, t: float, phase: Phase) -> None:
         i = self.held
@@ -58,6 +60,8 @@ class GripSequencer:
             self.hold[i] = False
         self.held = None
         self.grip = False
+        for j in range(self.n):
+            self.defer[j] = False
         self.lost_since = None
         self.realign_since = None
         self.phase = phase
@@ -94,6 +98,7 @@ class GripSequencer:
         if found is not None:
             self.seated[found] = False
             self.escape_since[found] = None
+            self.defer[found] = False  # an escaped wire may interrupt the held one
         return found
 
     def update(self, t: float, x: float, y: float, speed: float, target: int | None,
@@ -198,5 +203,10 @@ class GripSequencer:
             self.held = target
             self.phase = Phase.CLOSE
             self.t_mark = t
+            # Higher-priority wires now wait for this one, unless one escapes its groove
+            # (a groove that was blocked and comes free must not make us drop this wire).
+            for j in range(target):
+                self.defer[j] = True
+            self.switches += 1
             return event or (Decision.CLOSE_GRIPPER, target)
         return event
