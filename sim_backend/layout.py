@@ -47,8 +47,19 @@ def plane_point(camera: PinholeCamera, px, z_m: float) -> np.ndarray:
     return camera.backproject(float(px[0]), float(px[1]), z_m)[:2]
 
 
+def _clear_of(p: np.ndarray, wire: WireLayout, clearance_m: float) -> bool:
+    """Point p lies farther than `clearance_m` from every segment of `wire`."""
+    pts = wire.points()
+    a, b = pts[:-1], pts[1:]
+    ab = b - a
+    t = np.clip(np.einsum("ij,ij->i", p - a, ab) / np.einsum("ij,ij->i", ab, ab), 0, 1)
+    d = np.linalg.norm(a + t[:, None] * ab - p, axis=1)
+    return bool(d.min() > clearance_m)
+
+
 def random_layout(cfg: CellConfig, recipe: Recipe, rng: np.random.Generator,
-                  min_groove_clearance_px: float = 60.0) -> CellLayout:
+                  min_groove_clearance_px: float = 60.0,
+                  tip_clearance_m: float = 0.0015) -> CellLayout:
     """Loose wires of random shape leaving a randomly placed sheath.
 
     Each wire starts from the sheath roughly towards its groove, then bends with a
@@ -67,7 +78,7 @@ def random_layout(cfg: CellConfig, recipe: Recipe, rng: np.random.Generator,
     spread_px = min(60.0, 12.0 * n)
     offsets = np.linspace(-spread_px / 2, spread_px / 2, n)
     rng.shuffle(offsets)
-    wires = []
+    wires: list[WireLayout] = []
     for i, spec in enumerate(recipe.wires):
         base = plane_point(cam, exit_px + np.array([0.0, offsets[i]]), z)
         to_groove = grooves[i] - base
@@ -83,7 +94,12 @@ def random_layout(cfg: CellConfig, recipe: Recipe, rng: np.random.Generator,
             clear = np.min(np.linalg.norm(grooves_px - tip_px, axis=1))
             inside = 40 < tip_px[0] < cam.width_px - 40 and 40 < tip_px[1] < cam.height_px - 40
             reach = np.linalg.norm(lay.tip_xy - base) / sc.wire.length_m
-            if clear > min_groove_clearance_px and inside and reach < 0.9 and tip_px[0] < 500:
+            # A stripped cable's wires are fanned out: no tip lies on another wire, nor
+            # under a tip laid before (wires do not collide in this world).
+            fanned = all(_clear_of(lay.tip_xy, other, tip_clearance_m) and
+                         _clear_of(other.tip_xy, lay, tip_clearance_m) for other in wires)
+            if (clear > min_groove_clearance_px and inside and reach < 0.9
+                    and tip_px[0] < 500 and fanned):
                 break
         wires.append(lay)
     home = plane_point(cam, cfg.controller.home_px, z)

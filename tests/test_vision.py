@@ -1,0 +1,184 @@
+"""Vision on rendered frames of the simulated cell, and the tip estimator."""
+
+import math
+
+import numpy as np
+import pytest
+
+from cellctl.vision.bayer import ImageFormatError, bin2x2, demosaic, pattern_name
+from cellctl.vision.colors import ColorTable, ColorTableError
+from cellctl.vision.estimator import TipEstimator
+from cellctl.vision.pipeline import WireDetector
+from sim_backend.render import CameraRenderer, Lighting, mosaic
+from sim_backend.scenarios import build
+from sim_backend.world import SimWorld
+
+LIGHTS = [Lighting(), Lighting(gain=0.7), Lighting(gain=1.3),
+          Lighting(white_balance=(1.2, 1.0, 0.85)),
+          Lighting(white_balance=(0.85, 1.0, 1.2), gain=1.15)]
+
+
+def test_genicam_bayer_names_against_a_known_frame():
+    """A frame of four colour patches, mosaicked as each GenICam pattern, comes back."""
+    bgr = np.zeros((8, 8, 3), np.uint8)
+    bgr[:4, :4] = (30, 40, 200)     # red
+    bgr[:4, 4:] = (40, 180, 40)     # green
+    bgr[4:, :4] = (190, 60, 30)     # blue
+    bgr[4:, 4:] = (220, 220, 220)   # white
+    for short in ("BG", "RG", "GB", "GR"):
+        name = pattern_name(short)
+        raw = mosaic(bgr, name)
+        back = demosaic(raw, name)
+        assert np.abs(back[1:3, 1:3].astype(int) - (30, 40, 200)).max() < 12, name
+        b = bin2x2(raw, name)
+        assert np.abs(b[0, 0].astype(int) - (30, 40, 200)).max() <= 1, name
+        assert np.abs(b[3, 3].astype(int) - (220, 220, 220)).max() <= 1, name
+
+
+def test_bad_images_are_named_errors(cfg):
+    det = WireDetector(ColorTable.from_recipe(cfg.load_recipe()), "BayerBG8")
+    with pytest.raises(ImageFormatError, match="single-channel"):
+        det.detect(np.zeros((10, 10, 3), np.uint8))
+    with pytest.raises(ImageFormatError, match="8-bit"):
+        det.detect(np.zeros((10, 10), np.uint16))
+    with pytest.raises(ImageFormatError, match="unknown Bayer pattern"):
+        pattern_name("XY")
+
+
+@pytest.fixture(scope="module")
+def frames(cfg):
+    recipe = cfg.load_recipe()
+    out = []
+    for seed in range(4):
+        layout = build("random", cfg, recipe, seed).layout
+        world = SimWorld(cfg, recipe, layout, seed=seed)
+        for k, light in enumerate(LIGHTS):
+            out.append(CameraRenderer(cfg, recipe, layout, seed=10 * seed + k,
+                                      lighting=light).render(world, 0.0))
+    return recipe, out
+
+
+def test_every_colour_found_and_tips_accurate_over_lighting(cfg, frames):
+    recipe, fs = frames
+    errs = []
+    for f in fs:
+        det = WireDetector(ColorTable.from_recipe(recipe), "BayerBG8",
+                           sheath_px=cfg.sim.sheath_exit_px)
+        tips = det.detect(f.image)
+        assert [t.color for t in tips] == recipe.colors
+        assert all(t.visible for t in tips)          # colour identity: every wire found
+        errs += [math.hypot(t.x - u, t.y - v) for t, (u, v) in zip(tips, f.truth_tips_px,
+                                                                     strict=True)]
+    errs = np.array(errs)
+    # measured 1.07 px RMS, 3.4 px worst (README); the test guards against regressions
+    assert np.sqrt(np.mean(errs ** 2)) < 1.5 and errs.max() < 4.5
+
+
+def test_tracking_windows_give_the_same_tips(cfg, frames):
+    recipe, fs = frames
+    f = fs[0]
+    det = WireDetector(ColorTable.from_recipe(recipe), "BayerBG8",
+                       sheath_px=cfg.sim.sheath_exit_px)
+    full = det.detect(f.image)
+    tracked = det.detect(f.image, predicted=f.truth_tips_px + 6.0)
+    assert det.last_reacquired == []
+    for a, b in zip(full, tracked, strict=True):
+        assert math.hypot(a.x - b.x, a.y - b.y) < 1.0
+
+
+def test_a_hidden_wire_is_not_visible_rather_than_guessed(cfg):
+    recipe = cfg.load_recipe()
+    layout = build("random", cfg, recipe, 2).layout
+    world = SimWorld(cfg, recipe, layout, seed=2)
+    r = CameraRenderer(cfg, recipe, layout, seed=1)
+    r.colors[2] = r.light.table_bgr            # green painted out: not in the picture
+    f = r.render(world, 0.0)
+    tips = WireDetector(ColorTable.from_recipe(recipe), "BayerBG8",
+                        sheath_px=cfg.sim.sheath_exit_px).detect(f.image)
+    assert not tips[2].visible and tips[2].x is None and tips[2].confidence == 0.0
+    assert all(t.visible for i, t in enumerate(tips) if i != 2)
+
+
+def test_a_wire_under_the_gripper_is_reported_at_the_grasp_point(cfg):
+    import mujoco
+
+    from cellctl.model.scara import ScaraArm
+
+    recipe = cfg.load_recipe()
+    layout = build("random", cfg, recipe, 1).layout
+    world = SimWorld(cfg, recipe, layout, seed=1)
+    tip = world.tips_xy()[0].copy()
+    world.data.qpos[0:3] = ScaraArm(world.arm_params).ik(tip[0], tip[1], 0.0005)
+    mujoco.mj_forward(world.model, world.data)
+    f = CameraRenderer(cfg, recipe, layout, seed=1).render(world, 0.0)
+    assert not f.truth_visible[0]
+    tips = WireDetector(ColorTable.from_recipe(recipe), "BayerBG8",
+                        sheath_px=cfg.sim.sheath_exit_px).detect(f.image, gripper_px=f.tool_px)
+    assert tips[0].visible and tips[0].at_gripper
+    assert math.hypot(tips[0].x - f.tool_px[0], tips[0].y - f.tool_px[1]) < 1.0
+    assert tips[0].confidence < 1.0
+
+
+def test_colour_file_round_trip_and_errors(tmp_path, cfg, frames):
+    recipe, fs = frames
+    f = fs[0]
+    det = WireDetector(ColorTable.from_recipe(recipe), "BayerBG8")
+    lab = det.lab_image(f.image)
+    pts = {c: tuple(p) for c, p in zip(recipe.colors, f.truth_tips_px, strict=True)}
+    t = ColorTable.teach(lab, recipe, pts)
+    path = tmp_path / "colors.yaml"
+    t.save(path)
+    back = ColorTable.load(path, recipe)
+    assert back.names == recipe.colors
+    assert np.allclose(back.wires[0].lab, t.wires[0].lab, atol=0.01)
+    with pytest.raises(ColorTableError, match="not in recipe"):
+        ColorTable.teach(lab, recipe, {**pts, "purple": (1, 1)})
+    with pytest.raises(ColorTableError, match="no point given for black"):
+        ColorTable.teach(lab, recipe, {k: v for k, v in pts.items() if k != "black"})
+    with pytest.raises(ColorTableError, match="outside"):
+        ColorTable.teach(lab, recipe, {**pts, "red": (5000, 10)})
+    (tmp_path / "bad.yaml").write_text("colors: {red: {lab: [1, 2]}}")
+    with pytest.raises(ColorTableError, match="no taught colour for white"):
+        ColorTable.load(tmp_path / "bad.yaml", recipe)
+
+
+def test_estimator_compensates_latency_on_a_moving_wire():
+    est = TipEstimator(1, 1 / 60)
+    v = np.array([900.0, -400.0])  # px/s
+    latency = 0.015
+    errs = []
+    t = 0.0
+    next_frame = 0.0
+    pending = []
+    while t < 1.0:
+        if t >= next_frame - 1e-9:
+            pending.append((next_frame + latency, next_frame, v * next_frame + 300.0))
+            next_frame += 1 / 60
+        while pending and pending[0][0] <= t + 1e-9:
+            _, tc, z = pending.pop(0)
+            est.update(tc, [z.tolist()])
+        pos, _ = est.predict(t)
+        if t > 0.3:
+            errs.append(np.hypot(*(np.array(pos[0]) - (v * t + 300.0))))
+        t += 0.001
+    errs = np.array(errs)
+    # a naive "last detection" would lag by |v| × (latency + frame age) ≈ 15–30 px
+    assert errs.max() < 1.0
+
+
+def test_estimator_goes_stale_and_follows_a_carried_wire():
+    est = TipEstimator(2, 1 / 60, stale_frames=3)
+    est.update(0.0, [[100.0, 100.0], [200.0, 200.0]])
+    assert np.isfinite(est.predict(0.01)[0][0][0])
+    assert math.isnan(est.predict(0.2)[0][0][0])          # 12 frames without a detection
+    # carried: detections 5 px off the gripper → predicted at gripper + offset, no lag
+    est = TipEstimator(1, 1 / 60)
+    est.set_carrier(0)
+    for k in range(200):
+        t = k * 0.001
+        est.record_gripper(t, 400.0 + 1000.0 * t, 300.0, 1000.0, 0.0)
+        if k % 17 == 0 and k >= 17:
+            tc = t - 0.015
+            est.update(tc, [[400.0 + 1000.0 * tc + 5.0, 300.0]])
+    pos, _ = est.predict(0.2)
+    assert abs(pos[0][0] - (400.0 + 200.0 + 5.0)) < 1.5
