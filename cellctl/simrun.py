@@ -49,10 +49,8 @@ class RunResult:
 
 def run(cfg: CellConfig, scenario: str, recipe_name: str | None = None, seed: int = 0,
         vision: str = "truth", realtime: bool = False, trace: bool = False) -> RunResult:
-    if vision != "truth":
-        raise NotImplementedError(
-            "--vision pipeline needs the vision pipeline (issue 4), which has not landed; "
-            "use --vision truth")
+    if vision not in ("truth", "pipeline"):
+        raise ValueError(f"--vision must be truth or pipeline, not {vision!r}")
     recipe = cfg.load_recipe(recipe_name)
     sc = build(scenario, cfg, recipe, seed)
     world = SimWorld(cfg, recipe, sc.layout, seed=seed)
@@ -64,9 +62,12 @@ def run(cfg: CellConfig, scenario: str, recipe_name: str | None = None, seed: in
     ctrl = TwoLevelController.from_config(cfg, recipe)
     rng = np.random.default_rng([seed, 0xCA3E7A])
     cam = cfg.camera
+    est = TipEstimator(len(recipe.wires), 1.0 / cam.fps)
+    measure = None
+    if vision == "pipeline":
+        measure = _pipeline_measure(cfg, recipe, sc.layout, world, ctrl, est, seed)
     feed = TruthCameraFeed(world, cam.fps, cam.latency_s, cfg.sim.camera_latency_jitter_s,
-                           cfg.sim.camera_noise_px, rng, sc.camera_faults)
-    est = TipEstimator(recipe and len(recipe.wires), 1.0 / cam.fps)
+                           cfg.sim.camera_noise_px, rng, sc.camera_faults, measure)
     tr = Trace()
     n = len(recipe.wires)
     max_tau = np.zeros(3)
@@ -147,12 +148,38 @@ def run(cfg: CellConfig, scenario: str, recipe_name: str | None = None, seed: in
     return RunResult(summary, tr, ctrl.grooves_px, recipe.colors)
 
 
+def _pipeline_measure(cfg: CellConfig, recipe, layout, world, ctrl, est, seed: int):
+    """Render the frame the camera exposes now and run the vision pipeline on it,
+    tracking around the estimator's prediction, with the gripper masked where the
+    encoders put it."""
+    from cellctl.vision.colors import ColorTable
+    from cellctl.vision.pipeline import WireDetector
+    from sim_backend.render import CameraRenderer
+
+    renderer = CameraRenderer(cfg, recipe, layout, seed=seed)
+    px_m = renderer.px_per_m
+    detector = WireDetector(ColorTable.from_recipe(recipe), cfg.camera.pixel_format,
+                            wire_width_px=2 * cfg.sim.wire.radius_m * px_m,
+                            gripper_radius_px=renderer.GRIPPER_RADIUS_M * px_m,
+                            sheath_px=cfg.sim.sheath_exit_px)
+
+    def measure(t: float):
+        frame = renderer.render(world, t)
+        predicted, _ = est.predict(t)
+        held = ctrl.seq.held if world.gripper_closed else None
+        tips = detector.detect(frame.image, predicted=predicted, gripper_px=ctrl.out._x,
+                               held=held)
+        return [(tp.x, tp.y) if tp.visible else (math.nan, math.nan) for tp in tips]
+
+    return measure
+
+
 def main(args) -> int:
     cfg = load_config(args.config)
     try:
         res = run(cfg, args.scenario, args.recipe, args.seed, args.vision, args.realtime,
                   trace=bool(args.plot or args.record))
-    except NotImplementedError as e:
+    except ValueError as e:
         print(f"cellctl sim: {e}", file=sys.stderr)
         return 2
     s = res.summary
@@ -184,4 +211,4 @@ def main(args) -> int:
     return 0 if s["success"] else 1
 
 
-__all__ = ["RunResult", "main", "math", "run"]
+__all__ = ["RunResult", "main", "run"]

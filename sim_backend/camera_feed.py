@@ -1,9 +1,11 @@
-"""The camera as seen through ground truth ('--vision truth').
+"""The camera's measurements of the wire tips, on a camera's clock.
 
-Frames are exposed every 1/fps s; each carries the true wire tips projected through
-the camera, with pixel noise, and is delivered `latency_s` (± jitter) later, as a
-camera and its transport would. Camera faults (sim_backend.disturbances) drop
-frames, delay them, or hide one wire.
+Frames are exposed every 1/fps s and delivered `latency_s` (± jitter) later, as a
+camera and its transport would. What a frame measures is either ground truth
+projected through the camera with pixel noise ('--vision truth'), or whatever a
+`measure(t)` callable returns — the rendered frame through the vision pipeline
+('--vision pipeline'). Camera faults (sim_backend.disturbances) drop frames, delay
+them, or hide one wire.
 """
 
 from __future__ import annotations
@@ -18,7 +20,8 @@ from sim_backend.disturbances import CameraFault
 
 class TruthCameraFeed:
     def __init__(self, world, fps: float, latency_s: float, jitter_s: float, noise_px: float,
-                 rng: np.random.Generator, faults: list[CameraFault] | None = None):
+                 rng: np.random.Generator, faults: list[CameraFault] | None = None,
+                 measure=None):
         self.world = world
         self.period = 1.0 / fps
         self.latency = latency_s
@@ -30,6 +33,7 @@ class TruthCameraFeed:
         self.frame_id = 0
         self.pending: collections.deque = collections.deque()
         self.dropped = 0
+        self.measure = measure   # t -> (N, 2) px with NaN rows; None: truth + noise
 
     def poll(self, t: float) -> list[tuple[float, int, np.ndarray, np.ndarray]]:
         """Frames delivered by time t: (t_capture, frame_id, tips_px, truth_px)."""
@@ -44,14 +48,17 @@ class TruthCameraFeed:
     def _capture(self, t: float) -> None:
         self.frame_id += 1
         truth = self.world.tips_px()
-        tips = truth + self.rng.normal(0.0, self.noise, truth.shape)
         latency = self.latency + self.rng.uniform(-self.jitter, self.jitter)
+        if any(f.kind == "drop" and f.active(t) for f in self.faults):
+            self.dropped += 1
+            return
+        if self.measure is None:
+            tips = truth + self.rng.normal(0.0, self.noise, truth.shape)
+        else:
+            tips = np.array(self.measure(t), float)
         for f in self.faults:
             if not f.active(t):
                 continue
-            if f.kind == "drop":
-                self.dropped += 1
-                return
             if f.kind == "late":
                 latency += f.extra_latency_s
             elif f.kind == "hide" and f.wire is not None:

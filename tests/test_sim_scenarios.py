@@ -88,7 +88,9 @@ def test_cli_json_and_plot(tmp_path, root):
     assert data["tips_px"].shape[1:] == (4, 2) and len(data["t"]) > 100
 
 
-def test_pipeline_vision_says_it_is_not_built_yet(root):
+def test_pipeline_vision_runs_rendered_frames_through_the_detector(root):
     r = subprocess.run([sys.executable, "-m", "cellctl.cli", "sim", "exp1", "--vision",
-                        "pipeline"], capture_output=True, text=True, cwd=root)
-    assert r.returncode == 2 and "vision pipeline" in r.stderr
+                        "pipeline", "--json"], capture_output=True, text=True, cwd=root)
+    s = json.loads(r.stdout)
+    assert r.returncode == 0 and s["success"] and s["vision"] == "pipeline"
+    assert s["aligned_order"] == ["red", "white", "green", "black"]

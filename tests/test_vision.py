@@ -112,11 +112,16 @@ def test_a_wire_under_the_gripper_is_reported_at_the_grasp_point(cfg):
     mujoco.mj_forward(world.model, world.data)
     f = CameraRenderer(cfg, recipe, layout, seed=1).render(world, 0.0)
     assert not f.truth_visible[0]
-    tips = WireDetector(ColorTable.from_recipe(recipe), "BayerBG8",
-                        sheath_px=cfg.sim.sheath_exit_px).detect(f.image, gripper_px=f.tool_px)
+    det = WireDetector(ColorTable.from_recipe(recipe), "BayerBG8",
+                       sheath_px=cfg.sim.sheath_exit_px)
+    tips = det.detect(f.image, gripper_px=f.tool_px, held=0)
     assert tips[0].visible and tips[0].at_gripper
     assert math.hypot(tips[0].x - f.tool_px[0], tips[0].y - f.tool_px[1]) < 1.0
     assert tips[0].confidence < 1.0
+    # under open jaws (or the jaws of another wire) the same tip is occluded, not moved
+    for held in (None, 2):
+        t0 = det.detect(f.image, gripper_px=f.tool_px, held=held)[0]
+        assert not t0.visible and t0.x is None
 
 
 def test_colour_file_round_trip_and_errors(tmp_path, cfg, frames):

@@ -206,8 +206,10 @@ class TwoLevelController:
         # Eq. (8) prefers another wire while one is in the jaws: hold still while the
         # sequencer decides to let go, so the held wire is dropped here rather than
         # dragged on towards the new target (across other grooves).
-        freeze = (held is not None and st.target != held
-                  and (seq.phase is Phase.MANIPULATE or seq.phase is Phase.CLOSE))
+        # And while the valve closes, stay on the tip the gripper closed on: a jump of
+        # the measured tip (the gripper's silhouette creeping over it) must not move it.
+        freeze = (held is not None and (seq.phase is Phase.CLOSE or (
+            st.target != held and seq.phase is Phase.MANIPULATE)))
         if freeze:
             st.x_o[0], st.x_o[1] = self._freeze_at if self._frozen else (u, v)
             st.xd_o[0] = st.xd_o[1] = 0.0

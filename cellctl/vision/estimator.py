@@ -3,9 +3,15 @@
 Per wire an α-β filter on the image position, driven by the camera's own capture
 timestamps: a detection that arrives 15 ms late still updates the state as of the
 moment it was exposed, and `predict(t)` extrapolates to the control instant, so
-the latency is compensated rather than seen as lag (DESIGN.md 7). A residual
-larger than `gate_px` restarts the track (the wire jumped: slipped or was pulled).
-A wire not detected in `stale_frames` consecutive frames is reported as NaN.
+the latency is compensated rather than seen as lag (DESIGN.md 7). A detection farther
+than `gate_px` from the prediction is held back: something may be covering part of
+the wire (another wire carried across it, the gripper). Only when `confirm_frames`
+detections in a row agree on the new place is the track restarted there (the wire
+really moved: it slipped, escaped, or was pulled).
+A wire not detected in `stale_frames` consecutive frames is reported as NaN; until
+then it is extrapolated for at most `horizon_frames` frame periods past its last
+detection and held there (an occluded loose wire does not move by itself, and a
+velocity estimated while the gripper's silhouette crept over its end would drift).
 
 Carried wire. While the gripper holds wire i (`set_carrier(i)`), the tip moves with
 the gripper, whose image position the loop knows every millisecond
@@ -22,11 +28,14 @@ import math
 
 class TipEstimator:
     def __init__(self, n_wires: int, frame_period_s: float, alpha: float = 0.6,
-                 beta: float = 0.25, gate_px: float = 40.0, stale_frames: int = 6):
+                 beta: float = 0.25, gate_px: float = 20.0, stale_frames: int = 6,
+                 horizon_frames: float = 2.0, confirm_frames: int = 3):
         self.n = n_wires
         self.period = frame_period_s
         self.alpha, self.beta, self.gate = alpha, beta, gate_px
         self.stale_s = stale_frames * frame_period_s
+        self.horizon_s = horizon_frames * frame_period_s
+        self.confirm = confirm_frames
         # Gripper image positions of the last ~0.25 s, one per control step (ring buffer).
         self._ring = 256
         self._gt = [-math.inf] * self._ring
@@ -40,6 +49,7 @@ class TipEstimator:
         self.vel = [[0.0, 0.0] for _ in range(n)]
         self.t_meas = [-math.inf] * n   # capture time of each wire's state
         self.t_seen = [-math.inf] * n   # capture time of its last detection
+        self._jump: list[list | None] = [None] * n   # [x, y, count] of a held-back jump
         self.out_pos = [[math.nan, math.nan] for _ in range(n)]
         self.out_vel = [[0.0, 0.0] for _ in range(n)]
         self.carrier: int | None = None
@@ -96,9 +106,20 @@ class TipEstimator:
             else:
                 px, py = p[0] + v[0] * dt, p[1] + v[1] * dt
                 rx, ry = zx - px, zy - py
-                if rx * rx + ry * ry > self.gate * self.gate:
-                    p[0], p[1], v[0], v[1] = zx, zy, 0.0, 0.0
+                if rx * rx + ry * ry > self.gate * self.gate and i != self.carrier:
+                    j = self._jump[i]
+                    if j is None or (zx - j[0]) ** 2 + (zy - j[1]) ** 2 > self.gate ** 2:
+                        self._jump[i] = [zx, zy, 1]
+                    else:
+                        j[0], j[1], j[2] = zx, zy, j[2] + 1
+                        if j[2] >= self.confirm:
+                            p[0], p[1], v[0], v[1] = zx, zy, 0.0, 0.0
+                            self._jump[i] = None
+                            self.t_meas[i] = t_capture
+                    self.t_seen[i] = t_capture
+                    continue
                 else:
+                    self._jump[i] = None
                     p[0], p[1] = px + a * rx, py + a * ry
                     v[0] += b / dt * rx
                     v[1] += b / dt * ry
@@ -122,6 +143,10 @@ class TipEstimator:
                 ov[0], ov[1] = gxd, gyd
                 continue
             dt = t - self.t_meas[i]
+            if dt > self.horizon_s:
+                dt = self.horizon_s
+                ov[0] = ov[1] = 0.0
+            else:
+                ov[0], ov[1] = v[0], v[1]
             op[0], op[1] = p[0] + v[0] * dt, p[1] + v[1] * dt
-            ov[0], ov[1] = v[0], v[1]
         return self.out_pos, self.out_vel

@@ -16,9 +16,10 @@ edge) is re-acquired on the whole binned frame, which also re-locates the sheath
 
 The gripper. Its image position at the frame's exposure is known from the robot;
 a disk around it is masked out. A wire whose far end disappears under that disk is
-reported at the grasp point (the tool point), with lower confidence, rather than at
-the edge of the gripper or as lost. A wire not seen is reported not visible, never
-guessed.
+reported at the grasp point (the tool point), with lower confidence, when it is the
+wire the jaws hold; any other wire (or any wire under open jaws) is occluded there:
+not visible, and the estimator holds where it was last seen. A wire not seen is
+reported not visible, never guessed.
 """
 
 from __future__ import annotations
@@ -72,11 +73,13 @@ class WireDetector:
         self.timing_ms: dict[str, float] = {}
 
     # ---- public -------------------------------------------------------------------
-    def detect(self, image: np.ndarray, predicted=None, gripper_px=None) -> list[WireTip]:
+    def detect(self, image: np.ndarray, predicted=None, gripper_px=None,
+               held: int | None = None) -> list[WireTip]:
         """Tips of every recipe wire in one full-resolution frame.
 
         `predicted`: (N, 2) expected tips (NaN rows: unknown) to track in windows;
-        None re-acquires everything. `gripper_px`: the gripper's image point."""
+        None re-acquires everything. `gripper_px`: the gripper's image point; `held`:
+        the index of the wire in its shut jaws, if any (its tip is the grasp point)."""
         t0 = time.perf_counter()
         self._check(image)
         n = len(self.colors.wires)
@@ -94,6 +97,8 @@ class WireDetector:
             for i in todo:
                 tips[i] = full[i]
         self.last_reacquired = todo
+        tips = [WireTip(t.color, None, None, False, 0.0) if t.at_gripper and i != held else t
+                for i, t in enumerate(tips)]
         t2 = time.perf_counter()
         self.timing_ms = {"track": (t1 - t0) * 1e3, "reacquire": (t2 - t1) * 1e3,
                           "total": (t2 - t0) * 1e3}
@@ -151,6 +156,14 @@ class WireDetector:
                 for i in todo}
 
     def _track(self, image, i: int, p, g) -> WireTip | None:
+        if g is not None:
+            pb = (np.asarray(p, float) - 0.5) / 2.0
+            if math.hypot(pb[0] - g[0], pb[1] - g[1]) <= self.grip_r_bin:
+                # the expected tip lies under the gripper: occluded there, or the grasp
+                # point if held (decided in detect); no whole-frame search for it
+                name = self.colors.wires[i].name
+                return WireTip(name, 2.0 * g[0] + 0.5, 2.0 * g[1] + 0.5, True, 0.5,
+                               at_gripper=True)
         w = self.window
         h_img, w_img = image.shape[:2]
         c0, r0 = max(0, int(p[0]) - w) & ~1, max(0, int(p[1]) - w) & ~1
@@ -182,8 +195,14 @@ class WireDetector:
         k = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
         if stats[k, cv2.CC_STAT_AREA] < 200:
             return
-        ys, xs = np.nonzero(labels == k)
-        wy, wx = np.nonzero(wires_union)
+        x0, y0 = stats[k, cv2.CC_STAT_LEFT], stats[k, cv2.CC_STAT_TOP]
+        x1, y1 = x0 + stats[k, cv2.CC_STAT_WIDTH], y0 + stats[k, cv2.CC_STAT_HEIGHT]
+        ys, xs = np.nonzero(labels[y0:y1, x0:x1] == k)
+        ys += y0
+        xs += x0
+        wy, wx = np.nonzero(wires_union[::2, ::2])
+        wy *= 2
+        wx *= 2
         if len(wx) == 0:
             return
         d = (xs - wx.mean()) ** 2 + (ys - wy.mean()) ** 2
@@ -206,8 +225,15 @@ class WireDetector:
             _n, labels, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
             areas = stats[1:, cv2.CC_STAT_AREA]
             keep = 1 + np.flatnonzero(areas >= max(4.0 * r * r, 0.15 * areas.max()))
-            sel = np.isin(labels, keep)
+            # only look inside the kept blobs' bounding box (a whole-frame scan costs ms)
+            x0 = int(stats[keep, cv2.CC_STAT_LEFT].min())
+            y0 = int(stats[keep, cv2.CC_STAT_TOP].min())
+            x1 = int((stats[keep, cv2.CC_STAT_LEFT] + stats[keep, cv2.CC_STAT_WIDTH]).max())
+            y1 = int((stats[keep, cv2.CC_STAT_TOP] + stats[keep, cv2.CC_STAT_HEIGHT]).max())
+            sel = np.isin(labels[y0:y1, x0:x1], keep)
             ys, xs = np.nonzero(sel)
+            ys += y0
+            xs += x0
             if len(xs) < min_px:
                 return WireTip(name, None, None, False, 0.0)
         off = (scale - 1) / 2.0    # full-res position of a pixel is scale·i + off
@@ -232,7 +258,8 @@ class WireDetector:
         if g is not None:
             # the far end runs into the gripper's silhouette: it is held (or about to be)
             rg = self.grip_r_bin * 2.0 / scale
-            if math.hypot(tx + ox - g[0], ty + oy - g[1]) <= rg + r + 4.0 / scale:
+            # (within one and a half wire widths of its edge: where a cut-off wire ends)
+            if math.hypot(tx + ox - g[0], ty + oy - g[1]) <= rg + 3.0 * r:
                 gx, gy = scale * g[0] + off, scale * g[1] + off
                 return WireTip(name, gx, gy, True, 0.6 * conf, at_gripper=True)
         return WireTip(name, x_full, y_full, True, conf)
