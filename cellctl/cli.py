@@ -29,6 +29,10 @@ def _cmd_bench(args) -> int:
         from cellctl.bench import controller as b
 
         res = b.run(cfg, steps=args.steps)
+    elif args.what == "vision":
+        from cellctl.bench import vision as b
+
+        res = b.run(cfg, cables=args.cables)
     elif args.what == "cycle":
         from cellctl.bench import cycle as b
 
@@ -50,6 +54,12 @@ def _cmd_sim(args) -> int:
     return sim_main(args)
 
 
+def _vision(name: str, args) -> int:
+    from cellctl.vision import cli as vcli
+
+    return getattr(vcli, name)(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="cellctl", description=__doc__)
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -69,7 +79,28 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--recipe", default=None, help="cycle: recipe (default: the config's)")
     b.add_argument("--scenario", default="random", choices=["exp1", "exp2", "exp3", "random"])
     b.add_argument("--jobs", type=int, default=1, help="cycle: worker processes")
+    b.add_argument("--cables", type=int, default=10, help="vision: cables (x 6 lightings)")
     b.set_defaults(func=_cmd_bench)
+
+    v = sub.add_parser("vision", help="wire-tip detection in image files, colour teach-in")
+    vsub = v.add_subparsers(dest="vision_cmd", required=True)
+    d = vsub.add_parser("detect", help="wire tips in image files (DESIGN.md 3.3)")
+    d.add_argument("images", nargs="+", metavar="IMAGE")
+    d.add_argument("--config", default=str(DEFAULT_CONFIG))
+    d.add_argument("--recipe", default=None)
+    d.add_argument("--colors", default=None, help="taught colours (cellctl vision teach)")
+    d.add_argument("--bayer", choices=["BG", "RG", "GB", "GR"], default=None,
+                   help="the images are single-channel raw Bayer (GenICam pattern name)")
+    d.add_argument("--json", action="store_true")
+    d.set_defaults(func=lambda a: _vision("cmd_detect", a))
+    t = vsub.add_parser("teach", help="teach wire colours from points an operator clicked")
+    t.add_argument("image", metavar="IMAGE")
+    t.add_argument("--recipe", required=True)
+    t.add_argument("--at", action="append", required=True, metavar="COLOR=X,Y")
+    t.add_argument("-o", "--output", required=True, metavar="FILE")
+    t.add_argument("--config", default=str(DEFAULT_CONFIG))
+    t.add_argument("--bayer", choices=["BG", "RG", "GB", "GR"], default=None)
+    t.set_defaults(func=lambda a: _vision("cmd_teach", a))
 
     s = sub.add_parser("sim", help="one closed-loop run of the simulated cell")
     s.add_argument("scenario", choices=["exp1", "exp2", "exp3", "random"])

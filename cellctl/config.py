@@ -158,6 +158,16 @@ class ControllerConfig(_Strict):
         return self
 
 
+class VisionConfig(_Strict):
+    """The wire-tip detector (cellctl.vision.pipeline)."""
+
+    colors_file: str | None = None      # taught colours (cellctl vision teach); None: recipe's
+    wire_width_px: PositiveFloat = 20.0
+    gripper_radius_px: PositiveFloat = 44.0   # the gripper's silhouette seen from above
+    window_px: Annotated[int, Field(ge=16, le=512)] = 72
+    sheath_px: Vec2 = [250.0, 630.0]    # first guess of where the wires leave the sheath
+
+
 class LoopConfig(_Strict):
     rate_hz: PositiveFloat = 1000.0
     max_missed_in_row: Annotated[int, Field(ge=1)] = 20
@@ -235,6 +245,7 @@ class CellConfig(_Strict):
     controller: ControllerConfig = ControllerConfig()
     recipe: str = "usb4"
     recipes_dir: str = "recipes"  # relative to the config file's folder
+    vision: VisionConfig = VisionConfig()
     loop: LoopConfig = LoopConfig()
     api: ApiConfig = ApiConfig()
     zenoh: ZenohConfig = ZenohConfig()

@@ -1,0 +1,91 @@
+"""`cellctl bench vision`: the wire-tip detector on rendered 1280×1024 BayerBG8 frames.
+
+Frames come from the simulated camera over random cables and lighting (±30 %
+exposure, white-balance shifts, more noise and blur). Per frame: a whole-frame
+re-acquire, a tracking pass (windows around tips predicted 4 px off), and the
+latency from the frame's arrival to the estimator's updated value (tracking pass +
+estimator update). Tip error is against the renderer's ground truth.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from cellctl.config import CellConfig
+from cellctl.vision.colors import ColorTable
+from cellctl.vision.estimator import TipEstimator
+from cellctl.vision.pipeline import WireDetector
+
+LIGHTS = [dict(), dict(gain=0.7), dict(gain=1.3), dict(white_balance=(1.2, 1.0, 0.85)),
+          dict(white_balance=(0.85, 1.0, 1.2), gain=1.15), dict(noise_dn=3.0, blur_px=1.2)]
+
+
+def _frames(cfg: CellConfig, n_cables: int):
+    from sim_backend.render import CameraRenderer, Lighting
+    from sim_backend.scenarios import build
+    from sim_backend.world import SimWorld
+
+    recipe = cfg.load_recipe()
+    for seed in range(n_cables):
+        layout = build("random", cfg, recipe, seed).layout
+        world = SimWorld(cfg, recipe, layout, seed=seed)
+        for k, light in enumerate(LIGHTS):
+            r = CameraRenderer(cfg, recipe, layout, seed=100 * seed + k,
+                               lighting=Lighting(**light))
+            yield recipe, r.render(world, 0.0)
+
+
+def run(cfg: CellConfig, cables: int = 10, repeats: int = 5) -> dict:
+    track, reacq, latency, errs = [], [], [], []
+    for recipe, f in _frames(cfg, cables):
+        det = WireDetector(ColorTable.from_recipe(recipe), cfg.camera.pixel_format,
+                           wire_width_px=cfg.vision.wire_width_px,
+                           gripper_radius_px=cfg.vision.gripper_radius_px,
+                           sheath_px=cfg.vision.sheath_px)
+        est = TipEstimator(len(recipe.wires), 1.0 / cfg.camera.fps)
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            tips = det.detect(f.image)
+            reacq.append((time.perf_counter() - t0) * 1e3)
+        for tp, (u, v) in zip(tips, f.truth_tips_px, strict=True):
+            errs.append(math.hypot(tp.x - u, tp.y - v) if tp.visible else math.inf)
+        predicted = f.truth_tips_px + 4.0
+        for k in range(repeats):
+            t0 = time.perf_counter()
+            tips = det.detect(f.image, predicted=predicted)
+            t1 = time.perf_counter()
+            est.update(k / 60.0, [(tp.x, tp.y) if tp.visible else (math.nan, math.nan)
+                                  for tp in tips])
+            t2 = time.perf_counter()
+            track.append((t1 - t0) * 1e3)
+            latency.append((t2 - t0) * 1e3)
+    e = np.array(errs)
+    found = np.isfinite(e)
+
+    def stats(a):
+        return {"median": round(float(np.median(a)), 3),
+                "p99": round(float(np.percentile(a, 99)), 3)}
+
+    return {"bench": "vision", "frames": len(reacq) // repeats, "image": "1280x1024 BayerBG8",
+            "tracking_ms": stats(track), "reacquire_ms": stats(reacq),
+            "latency_ms": {"p99": round(float(np.percentile(latency, 99)), 3),
+                           "median": round(float(np.median(latency)), 3)},
+            "tip_error_px": {"rms": round(float(np.sqrt(np.mean(e[found] ** 2))), 3),
+                             "max": round(float(e[found].max()), 3)},
+            "found": f"{int(found.sum())}/{len(e)}"}
+
+
+def render(res: dict) -> str:
+    return "\n".join([
+        f"vision bench: {res['frames']} rendered frames, {res['image']}, one core",
+        f"  tracking (windows)   median {res['tracking_ms']['median']:.2f} ms   "
+        f"p99 {res['tracking_ms']['p99']:.2f} ms",
+        f"  re-acquire (frame)   median {res['reacquire_ms']['median']:.2f} ms   "
+        f"p99 {res['reacquire_ms']['p99']:.2f} ms",
+        f"  frame → estimate     median {res['latency_ms']['median']:.2f} ms   "
+        f"p99 {res['latency_ms']['p99']:.2f} ms",
+        f"  tip error            rms {res['tip_error_px']['rms']:.2f} px   "
+        f"max {res['tip_error_px']['max']:.2f} px   (found {res['found']})"])

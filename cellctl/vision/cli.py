@@ -1,0 +1,117 @@
+"""`cellctl vision detect` and `cellctl vision teach` (DESIGN.md 3.1, 3.3)."""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from cellctl.config import CellConfig, Recipe, load_config
+from cellctl.vision.bayer import ImageFormatError, pattern_name
+from cellctl.vision.colors import ColorTable, ColorTableError
+from cellctl.vision.pipeline import WireDetector
+
+
+def read_image(path: str, bayer: str | None) -> np.ndarray:
+    """An 8-bit BGR PNG/JPEG, or with `bayer` a single-channel raw Bayer PNG."""
+    if not Path(path).is_file():
+        raise ImageFormatError(f"{path}: no such file")
+    img = cv2.imread(path, cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise ImageFormatError(f"{path}: cannot read an image (missing, or not PNG/JPEG)")
+    if img.dtype != np.uint8:
+        raise ImageFormatError(f"{path}: {img.dtype} pixels; expected 8-bit")
+    if bayer and img.ndim != 2:
+        raise ImageFormatError(f"{path}: {img.shape[2]} channels; a raw Bayer image "
+                               f"(--bayer {bayer}) has one")
+    if not bayer:
+        if img.ndim == 2:
+            raise ImageFormatError(f"{path}: a single-channel image; for a raw camera "
+                                   f"frame say its pattern with --bayer BG|RG|GB|GR")
+        if img.shape[2] == 4:
+            img = cv2.cvtColor(img, cv2.COLOR_BGRA2BGR)
+    return img
+
+
+def make_detector(cfg: CellConfig, recipe: Recipe, colors_file: str | None,
+                  bayer: str | None) -> WireDetector:
+    path = colors_file or cfg.vision.colors_file
+    if path:
+        p = Path(path)
+        if not p.is_absolute() and not p.exists():
+            p = Path(cfg.source_dir) / p
+        colors = ColorTable.load(p, recipe)
+    else:
+        colors = ColorTable.from_recipe(recipe)
+    fmt = pattern_name(bayer) if bayer else "BGR8"
+    v = cfg.vision
+    return WireDetector(colors, fmt, wire_width_px=v.wire_width_px, window_px=v.window_px,
+                        gripper_radius_px=v.gripper_radius_px, sheath_px=v.sheath_px)
+
+
+def cmd_detect(args) -> int:
+    cfg = load_config(args.config)
+    recipe = cfg.load_recipe(args.recipe)
+    try:
+        det = make_detector(cfg, recipe, args.colors, args.bayer)
+    except (ColorTableError, ImageFormatError) as e:
+        print(f"cellctl vision detect: {e}", file=sys.stderr)
+        return 1
+    failed = 0
+    for path in args.images:
+        try:
+            img = read_image(path, args.bayer)
+            t0 = time.perf_counter()
+            tips = det.detect(img)
+            ms = (time.perf_counter() - t0) * 1e3
+        except ImageFormatError as e:
+            print(f"cellctl vision detect: {e}", file=sys.stderr)
+            failed += 1
+            continue
+        if args.json:
+            print(json.dumps({"image": path, "wires": [t.as_json() for t in tips],
+                              "elapsed_ms": round(ms, 2)}))
+        else:
+            print(f"{path}  ({ms:.1f} ms)")
+            for t in tips:
+                where = f"({t.x:7.1f}, {t.y:7.1f})" if t.visible else "   not visible    "
+                print(f"  {t.color:<14} {where}  confidence {t.confidence:.2f}")
+    return 1 if failed else 0
+
+
+def parse_at(items: list[str]) -> dict[str, tuple[float, float]]:
+    points = {}
+    for item in items:
+        name, sep, xy = item.partition("=")
+        try:
+            if not sep:
+                raise ValueError
+            x, y = (float(v) for v in xy.split(","))
+        except ValueError:
+            raise ColorTableError(f"--at {item!r}: expected COLOR=X,Y (pixels), "
+                                  f"e.g. --at red=531,535") from None
+        if name in points:
+            raise ColorTableError(f"--at names {name} twice")
+        points[name] = (x, y)
+    return points
+
+
+def cmd_teach(args) -> int:
+    cfg = load_config(args.config)
+    recipe = cfg.load_recipe(args.recipe)
+    try:
+        points = parse_at(args.at)
+        img = read_image(args.image, args.bayer)
+        det = make_detector(cfg, recipe, None, args.bayer)
+        table = ColorTable.teach(det.lab_image(img), recipe, points)
+    except (ColorTableError, ImageFormatError) as e:
+        print(f"cellctl vision teach: {e}", file=sys.stderr)
+        return 1
+    table.save(args.output)
+    print(f"{args.output}: {len(table.wires)} wire colours of recipe {recipe.name} taught "
+          f"from {args.image}" + (" (+ sheath)" if "sheath" in points else ""))
+    return 0

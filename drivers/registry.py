@@ -1,0 +1,40 @@
+"""Drivers chosen by name in the config, found through entry points and imported only
+when chosen — so a missing vendor SDK never breaks `import cellctl` (python-can's
+lazy BACKENDS table is the model)."""
+
+from __future__ import annotations
+
+import importlib
+from importlib.metadata import entry_points
+
+from drivers.errors import DriverNotAvailable
+
+GROUPS = {"camera": "cellctl.drivers.camera"}
+# The same table as pyproject.toml's entry points, for a source tree not installed.
+BUILTIN = {
+    "camera": {"pylon": "drivers.camera_pylon:PylonCamera",
+               "file": "drivers.camera_file:FileCamera",
+               "sim": "drivers.camera_sim:SimCamera"},
+}
+
+
+def available(kind: str) -> dict[str, str]:
+    table = dict(BUILTIN.get(kind, {}))
+    for ep in entry_points(group=GROUPS[kind]):
+        table[ep.name] = ep.value
+    return table
+
+
+def driver_class(kind: str, name: str):
+    table = available(kind)
+    if name not in table:
+        raise DriverNotAvailable(f"no {kind} driver {name!r}; known: {', '.join(sorted(table))}")
+    module, _, attr = table[name].partition(":")
+    try:
+        return getattr(importlib.import_module(module), attr)
+    except ImportError as e:
+        raise DriverNotAvailable(f"{kind} driver {name!r} cannot be loaded: {e}") from None
+
+
+def make(kind: str, name: str, **options):
+    return driver_class(kind, name)(**options)

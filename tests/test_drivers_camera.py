@@ -1,0 +1,159 @@
+"""Camera drivers: registry, lifecycle, file replay, and pylon against its emulator."""
+
+import os
+import subprocess
+import sys
+import textwrap
+
+import cv2
+import numpy as np
+import pytest
+
+from drivers import registry
+from drivers.base import State
+from drivers.errors import DriverConfigError, DriverNotAvailable, DriverStateError
+
+
+def test_registry_is_lazy_and_names_what_it_knows():
+    assert {"pylon", "file", "sim"} <= set(registry.available("camera"))
+    with pytest.raises(DriverNotAvailable, match=r"known: file, pylon, sim"):
+        registry.driver_class("camera", "gige-magic")
+
+
+def test_missing_pypylon_fails_only_when_pylon_is_chosen(root):
+    code = textwrap.dedent("""
+        import sys
+        sys.modules["pypylon"] = None          # as on a machine without the SDK
+        from drivers import registry
+        from drivers.errors import DriverNotAvailable
+        cam = registry.make("camera", "pylon")  # importing the driver is fine
+        assert sys.modules["pypylon"] is None   # ... and did not try the SDK yet
+        try:
+            cam.configure()
+        except DriverNotAvailable as e:
+            print("OK", e)
+    """)
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=root)
+    assert r.stdout.startswith("OK") and "pip install pypylon" in r.stdout, r.stderr
+
+
+def test_file_camera_replays_a_folder_at_its_frame_rate(tmp_path):
+    for k in range(3):
+        cv2.imwrite(str(tmp_path / f"f{k}.png"), np.full((8, 10), 10 * k, np.uint8))
+    now = [100.0]
+    cam = registry.make("camera", "file", path=str(tmp_path), fps=10.0, clock=lambda: now[0])
+    with pytest.raises(DriverStateError):
+        cam.latest()
+    cam.configure()
+    cam.activate()
+    assert cam.state is State.ACTIVE
+    assert cam.latest().image[0, 0] == 0 and cam.latest().id == 1
+    now[0] += 0.15
+    f = cam.latest()
+    assert f.image[0, 0] == 10 and f.id == 2 and f.t == pytest.approx(100.1)
+    now[0] += 0.2
+    assert cam.latest().image[0, 0] == 0        # looped
+    cam.cleanup()
+    assert cam.state is State.UNCONFIGURED
+
+
+def test_file_camera_errors_name_the_file(tmp_path):
+    cv2.imwrite(str(tmp_path / "c.png"), np.zeros((4, 4, 3), np.uint8))
+    with pytest.raises(DriverConfigError, match=r"c\.png has 3 channels"):
+        registry.make("camera", "file", path=str(tmp_path)).configure()
+    with pytest.raises(DriverConfigError, match="neither a folder nor a file"):
+        registry.make("camera", "file", path=str(tmp_path / "nope")).configure()
+
+
+EMU = textwrap.dedent("""
+    import json, sys, numpy as np, cv2
+    from drivers.camera_pylon import PylonCamera
+    from drivers.errors import DriverConfigError, DeviceNotFound
+    src = sys.argv[1]
+    out = {}
+    cam = PylonCamera(pixel_format="Mono8", frame_rate=60.0, exposure_us=5000.0,
+                      roi={"Width": 1280, "Height": 1024}, image_files=src, emulation=True)
+    cam.configure(); cam.activate()
+    f = cam.wait_frame(0, 5.0)
+    g = cam.wait_frame(f.id, 5.0)
+    ref = cv2.imread(src, cv2.IMREAD_UNCHANGED)
+    out["shape"] = list(f.image.shape); out["equal"] = bool(np.array_equal(ref, f.image))
+    out["ids"] = [f.id, g.id]; out["t_increases"] = g.t > f.t
+    try:
+        cam.save_features(sys.argv[2])
+        out["saved_while_grabbing"] = True
+    except Exception as e:
+        out["saved_while_grabbing"] = type(e).__name__
+    cam.deactivate()
+    cam.save_features(sys.argv[2])
+    cam.cleanup()
+    # .pfs round trip: a camera configured from the file reads back its features
+    cam2 = PylonCamera(pixel_format=None, pfs_file=sys.argv[2], emulation=True)
+    cam2.configure()
+    out["pfs"] = [cam2.feature("PixelFormat"), cam2.feature("Width"), cam2.feature("Height")]
+    cam2.cleanup()
+    for kw, exc in ((dict(serial="nope"), DeviceNotFound),
+                    (dict(pixel_format="RGB99"), DriverConfigError),
+                    (dict(trigger="sometimes"), DriverConfigError)):
+        try:
+            PylonCamera(emulation=True, **kw).configure()
+            out[str(kw)] = "no error"
+        except exc as e:
+            out[str(kw)] = str(e)
+    print(json.dumps(out))
+""")
+
+
+@pytest.fixture(scope="module")
+def emulator_run(tmp_path_factory, cfg, root):
+    pytest.importorskip("pypylon")
+    from sim_backend.render import CameraRenderer
+    from sim_backend.scenarios import build
+    from sim_backend.world import SimWorld
+
+    recipe = cfg.load_recipe()
+    layout = build("random", cfg, recipe, 3).layout
+    world = SimWorld(cfg, recipe, layout, seed=3)
+    frame = CameraRenderer(cfg, recipe, layout, seed=3).render(world, 0.0)
+    d = tmp_path_factory.mktemp("emu")
+    cv2.imwrite(str(d / "frame.png"), frame.image)
+    env = {**os.environ, "PYLON_CAMEMU": "1"}
+    r = subprocess.run([sys.executable, "-c", EMU, str(d / "frame.png"), str(d / "cam.pfs")],
+                       capture_output=True, text=True, cwd=root, env=env, timeout=120)
+    assert r.returncode == 0, r.stderr
+    import json
+
+    return json.loads(r.stdout.strip().splitlines()[-1]), frame, d
+
+
+def test_pylon_emulator_replays_rendered_frames(emulator_run):
+    out, _, _ = emulator_run
+    assert out["shape"] == [1024, 1280] and out["equal"]
+    assert out["ids"][1] > out["ids"][0] and out["t_increases"]
+
+
+def test_pylon_feature_file_round_trip(emulator_run):
+    out, _, d = emulator_run
+    assert (d / "cam.pfs").read_text().startswith("# {")
+    assert out["pfs"] == ["Mono8", 1280, 1024]
+    assert out["saved_while_grabbing"] == "DriverStateError"
+
+
+def test_pylon_errors_are_typed_and_named(emulator_run):
+    out, _, _ = emulator_run
+    assert "no Basler camera with serial nope" in out["{'serial': 'nope'}"]
+    assert "PixelFormat = 'RGB99' rejected" in out["{'pixel_format': 'RGB99'}"]
+    assert "trigger 'sometimes'" in out["{'trigger': 'sometimes'}"]
+
+
+def test_pylon_frames_through_the_detector(emulator_run, cfg):
+    """The emulator path end to end: a grabbed frame gives the rendered truth's tips."""
+    from cellctl.vision.colors import ColorTable
+    from cellctl.vision.pipeline import WireDetector
+
+    _, frame, d = emulator_run
+    img = cv2.imread(str(d / "frame.png"), cv2.IMREAD_UNCHANGED)  # what the camera gave
+    tips = WireDetector(ColorTable.from_recipe(cfg.load_recipe()), "BayerBG8",
+                        sheath_px=cfg.vision.sheath_px).detect(img)
+    for t, (u, v) in zip(tips, frame.truth_tips_px, strict=True):
+        assert t.visible and np.hypot(t.x - u, t.y - v) < 3.5
