@@ -107,14 +107,9 @@ EMU = textwrap.dedent("""
 @pytest.fixture(scope="module")
 def emulator_run(tmp_path_factory, cfg, root):
     pytest.importorskip("pypylon")
-    from sim_backend.render import CameraRenderer
-    from sim_backend.scenarios import build
-    from sim_backend.world import SimWorld
+    from scenes import scene
 
-    recipe = cfg.load_recipe()
-    layout = build("random", cfg, recipe, 3).layout
-    world = SimWorld(cfg, recipe, layout, seed=3)
-    frame = CameraRenderer(cfg, recipe, layout, seed=3).render(world, 0.0)
+    _, _, _, frame = scene(cfg, 3)
     d = tmp_path_factory.mktemp("emu")
     cv2.imwrite(str(d / "frame.png"), frame.image)
     env = {**os.environ, "PYLON_CAMEMU": "1"}

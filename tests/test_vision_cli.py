@@ -7,11 +7,9 @@ import sys
 import cv2
 import numpy as np
 import pytest
+from scenes import scene
 
 from cellctl.vision.bayer import demosaic
-from sim_backend.render import CameraRenderer
-from sim_backend.scenarios import build
-from sim_backend.world import SimWorld
 
 
 def cli(*args, cwd):
@@ -21,10 +19,7 @@ def cli(*args, cwd):
 
 @pytest.fixture(scope="module")
 def images(cfg, tmp_path_factory):
-    recipe = cfg.load_recipe()
-    layout = build("random", cfg, recipe, 3).layout
-    world = SimWorld(cfg, recipe, layout, seed=3)
-    f = CameraRenderer(cfg, recipe, layout, seed=3).render(world, 0.0)
+    recipe, _, _, f = scene(cfg, 3)
     d = tmp_path_factory.mktemp("img")
     cv2.imwrite(str(d / "raw.png"), f.image)
     cv2.imwrite(str(d / "frame.jpg"), demosaic(f.image, "BayerBG8"),
