@@ -26,7 +26,7 @@ def x_o_for(a_values, grooves, gripper):
     wires = [wire_at(g, a) for g, a in zip(grooves, a_values, strict=True)]
     st = CompositeState(n)
     evaluate(st, gripper[0], gripper[1], 0.0, 0.0, wires, [(0.0, 0.0)] * n, grooves, HOME,
-             [True] * n, [False] * n, [False] * n, [False] * n, 15.0, 0.7, 30.0, 0.7)
+             [True] * n, [0] * n, 15.0, 0.7, 30.0, 0.7)
     return st, wires
 
 
@@ -52,7 +52,7 @@ def test_table_one(row, expected, grasped):
         gripper = wires[expected] if (grasped and expected is not None) else (100.0, 100.0)
         st = CompositeState(n)
         evaluate(st, gripper[0], gripper[1], 0.0, 0.0, wires, [(0.0, 0.0)] * n, GROOVES, HOME,
-                 [True] * n, [False] * n, [False] * n, [False] * n, 15.0, 0.7, 30.0, 0.7)
+                 [True] * n, [0] * n, 15.0, 0.7, 30.0, 0.7)
         assert st.a == [float(a) for a in a_values]
         if expected is None:
             assert st.x_o == pytest.approx(list(HOME)) and st.target is None
@@ -68,7 +68,7 @@ def test_grip_gate_keeps_grasping_until_closed():
     st, wires = x_o_for((1, 1, 1, 1), GROOVES, (0.0, 0.0))
     n = 4
     evaluate(st, wires[0][0], wires[0][1], 0.0, 0.0, wires, [(0.0, 0.0)] * n, GROOVES, HOME,
-             [False] * n, [False] * n, [False] * n, [False] * n, 15.0, 0.7, 30.0, 0.7)
+             [False] * n, [0] * n, 15.0, 0.7, 30.0, 0.7)
     assert st.raw_w[0] == 1.0 and st.w[0] == 0.0
     assert st.x_o == pytest.approx(list(wires[0]))
 
@@ -99,7 +99,7 @@ def test_xo_derivative_is_analytic():
         w = wires + vel * t
         p = x + xd * t
         evaluate(s, p[0], p[1], xd[0], xd[1], w.tolist(), vel.tolist(), GROOVES, HOME,
-                 [True] * n, [False] * n, [False] * n, [False] * n, 15.0, 0.7, 30.0, 0.7)
+                 [True] * n, [0] * n, 15.0, 0.7, 30.0, 0.7)
         return s
 
     st = at(0.0)

@@ -15,10 +15,10 @@ such a wire would sit in w_i's transition band for the whole move.
 Two gates, set by the gripper sequencer, hold the transitions that the paper's
 weights would otherwise make before the valve has switched (DESIGN.md 7):
 `grip_ok[i]` False keeps w_i = 0 (grasping, not manipulating, until the gripper is
-closed); `hold[i]` True keeps a_i = 1 (wire i stays the target until it is released).
-A third, `skip[i]` True, sets a_i = 0: wire i's groove is occupied by another wire
-(the chain passes on until that wire has been carried to its own groove), or wire
-i is deferred while a lower-priority wire is in the jaws (only an escaped wire
+closed). `a_gate[i]` overrides eq. (7): HOLD keeps a_i = 1 (wire i stays the target
+until it is released); SKIP sets a_i = 0 — wire i's groove is occupied by another
+wire (the chain passes on until that wire has been carried to its own groove), or
+wire i is deferred while a lower-priority wire is in the jaws (only an escaped wire
 interrupts the wire being handled: the paper's suspension).
 """
 
@@ -26,19 +26,20 @@ from __future__ import annotations
 
 from cellctl.control.weights import region_sigma
 
+FREE, HOLD, SKIP = 0, 1, 2   # a_gate values
+
 
 class CompositeState:
     """Preallocated per-wire results of one evaluation (no allocation per step)."""
 
-    __slots__ = ("a", "beta", "beta_home", "raw_a", "raw_w", "target", "w", "x_o", "xd_o")
+    __slots__ = ("a", "beta_home", "raw_a", "raw_w", "target", "w", "x_o", "xd_o")
 
     def __init__(self, n: int):
         self.w = [0.0] * n        # w_i as used in eq. (5) (after the grip gate)
         self.a = [0.0] * n        # a_i as used in eq. (8) (after the hold gate)
         self.raw_w = [0.0] * n    # eq. (4) itself
         self.raw_a = [0.0] * n    # eq. (7) itself
-        self.beta = [0.0] * n     # weight of x_ci in eq. (8): Π_{j<i}(1 − a_j)·a_i
-        self.beta_home = 0.0      # weight of x_r: Π_j (1 − a_j)
+        self.beta_home = 0.0      # weight of x_r in eq. (8): Π_j (1 − a_j)
         self.target: int | None = None  # the dominant term of eq. (8) (Table I); None = x_r
         self.x_o = [0.0, 0.0]
         self.xd_o = [0.0, 0.0]
@@ -46,12 +47,12 @@ class CompositeState:
 
 def evaluate(st: CompositeState, x: float, y: float, xd: float, yd: float,
              wires: list, wires_vel: list, grooves: list, home: tuple[float, float],
-             grip_ok: list, hold: list, blocked: list, deferred: list,
+             grip_ok: list, a_gate: list,
              delta_I: float, kappa_I: float, delta_II: float, kappa_II: float,
              held: int = -1, hox: float = 0.0, hoy: float = 0.0) -> None:
     """Eqs. (3)–(8) and ẋ_o into `st`. (x, y), (xd, yd): gripper image point and velocity."""
     dI2, dII2 = delta_I * delta_I, delta_II * delta_II
-    raw_w, raw_a, w_used, a_used, betas = st.raw_w, st.raw_a, st.w, st.a, st.beta
+    raw_w, raw_a, w_used, a_used = st.raw_w, st.raw_a, st.w, st.a
     P, Pd = 1.0, 0.0            # Π_{j<i}(1 − a_j) and its time derivative
     xo = yo = xdo = ydo = 0.0
     target, best = None, -1.0
@@ -88,17 +89,17 @@ def evaluate(st: CompositeState, x: float, y: float, xd: float, yd: float,
         else:
             a, da = region_sigma(r2, delta_II, kappa_II)   # eq. (7): a_i = σ(h_i)
         raw_a[i] = a
-        if hold[i]:
-            a, adot = 1.0, 0.0
-        elif blocked[i] or deferred[i]:
-            a, adot = 0.0, 0.0
-        else:
+        gate = a_gate[i]
+        if gate == FREE:
             adot = da * 2.0 * (hx * wvx + hy * wvy)
+        elif gate == HOLD:
+            a, adot = 1.0, 0.0
+        else:
+            a, adot = 0.0, 0.0
         a_used[i] = a
         # eq. (8): this wire's term of the nested product
-        beta = P * a
+        beta = P * a                        # the weight of x_ci in eq. (8)
         betad = Pd * a + P * adot
-        betas[i] = beta
         if beta > best:
             target, best = i, beta
         xo += beta * xc

@@ -20,7 +20,7 @@ import math
 import numpy as np
 
 from cellctl.config import CellConfig, Recipe
-from cellctl.control.composite import CompositeState, evaluate
+from cellctl.control.composite import FREE, HOLD, SKIP, CompositeState, evaluate
 from cellctl.control.gains import resolve_gains
 from cellctl.control.grip import GripSequencer
 from cellctl.control.output_stage import limit_torque
@@ -34,25 +34,26 @@ class ControlOutput:
     (`tau`, `x`, `x_o`, `xd_o`, `w`, `a`, `s`) are built as fresh numpy arrays when
     read. The object itself is reused by the next step: `copy()` keeps a snapshot."""
 
-    __slots__ = ("V", "_a", "_s", "_tau", "_w", "_x", "_x_o", "_xd", "_xd_o", "event", "fault",
-                 "grip", "phase", "saturated", "target")
+    __slots__ = ("_a", "_r", "_tau", "_w", "_x", "_x_o", "_xd", "_xd_o", "event", "fault",
+                 "grip", "phase", "target")
 
     def __init__(self, n: int, n_wires: int):
         self._tau = (0.0,) * n
-        self._s = (0.0,) * n
+        self._r = (0.0,) * 7   # sliding_torque's (τ unlimited, s, V)
         self._x = self._x_o = self._xd_o = self._xd = (0.0, 0.0)
         self._w = [0.0] * n_wires
         self._a = [1.0] * n_wires
-        self.V = 0.0
         self.grip = False
         self.target: int | None = None
         self.phase = Phase.WAIT
         self.event: tuple | None = None    # (Decision, wire index | None) made this step
         self.fault: str | None = None      # latched until reset()
-        self.saturated = False             # some axis was clipped this step
 
     tau = property(lambda self: np.array(self._tau), doc="(n,) N·m / N, limited")
-    s = property(lambda self: np.array(self._s), doc="(n,) eq. (9)")
+    s = property(lambda self: np.array(self._r[3:6]), doc="(n,) eq. (9)")
+    V = property(lambda self: self._r[6], doc="eq. (12)")
+    saturated = property(lambda self: self._tau != self._r[:3],
+                         doc="some axis was clipped by the output stage this step")
     x = property(lambda self: np.array(self._x), doc="(2,) px, gripper image point")
     xd = property(lambda self: np.array(self._xd), doc="(2,) px/s, gripper image velocity")
     x_o = property(lambda self: np.array(self._x_o), doc="(2,) px, eq. (8)")
@@ -113,6 +114,7 @@ class TwoLevelController:
         self._unblock_r2 = 2.25 * self._block_r2
         self._dt_nominal = 1.0 / cfg.loop.rate_hz
         self.seq = GripSequencer(self.n_wires, cc.grip)
+        self._kinematics = robot.image_kinematics   # bound once: the hot path's kernel
         self._st = CompositeState(self.n_wires)
         n = robot.n
         self.out = ControlOutput(n, self.n_wires)
@@ -150,6 +152,11 @@ class TwoLevelController:
         self._any_blocked = False
         self._frozen = False
         self._freeze_at = (0.0, 0.0)
+        self._block_tick = 0
+        self._block_target: int | None = -1
+        self._block_version = 0
+        self._a_gate = [FREE] * n
+        self._gk_switches = self._gk_blocks = -1
         self.seq.reset()
 
     # ---- one 1 kHz cycle ----------------------------------------------------------
@@ -168,7 +175,7 @@ class TwoLevelController:
         if self._fault is not None:
             return self._faulted(out, t)
 
-        u, v, J, Jd, ud, vd = self.robot.image_kinematics(q0, q1, q2, qd0, qd1, qd2)
+        u, v, J, Jd, ud, vd = self._kinematics(q0, q1, q2, qd0, qd1, qd2)
         self._update_wires(dt, wires_px, wires_vel_px)
 
         st = self._st
@@ -177,7 +184,7 @@ class TwoLevelController:
         held = seq.held
         hidx, hox, hoy = -1, 0.0, 0.0
         manip = held is not None and seq.grip_ok[held]
-        if manip != self._manip_seen:
+        if manip is not self._manip_seen:
             # Manipulation starts (or ends): freeze the grasp offset x − x_i.
             self._manip_seen = manip
             if manip:
@@ -197,10 +204,20 @@ class TwoLevelController:
             gx, gy = self._grooves[held]
             targets = self._targets
             targets[held] = (gx + off[0], gy + off[1])
-        self._update_blocked(st.target, held)
+        # Grooves are blocked and cleared on the camera's time scale: look every 8 steps,
+        # and at once when eq. (8)'s target changes.
+        tgt = st.target
+        self._block_tick += 1
+        if self._block_tick >= 8 or tgt != self._block_target:
+            self._block_tick = 0
+            self._block_target = tgt
+            self._update_blocked(tgt, held)
+        if seq.switches != self._gk_switches or self._block_version != self._gk_blocks:
+            self._gk_switches, self._gk_blocks = seq.switches, self._block_version
+            self._compose_gates()
         evaluate(st, u, v, ud, vd, self._wire_pos, self._wire_vel, targets, self._home,
-                 seq.grip_ok, seq.hold, self._blocked, seq.defer, self._dI, self._kI, self._dII,
-                 self._kII, hidx, hox, hoy)
+                 seq.grip_ok, self._a_gate, self._dI, self._kI, self._dII, self._kII,
+                 hidx, hox, hoy)
         if targets is not self._grooves:
             targets[held] = self._grooves[held]
         # Eq. (8) prefers another wire while one is in the jaws: hold still while the
@@ -208,14 +225,17 @@ class TwoLevelController:
         # dragged on towards the new target (across other grooves).
         # And while the valve closes, stay on the tip the gripper closed on: a jump of
         # the measured tip (the gripper's silhouette creeping over it) must not move it.
-        freeze = (held is not None and (seq.phase is Phase.CLOSE or (
-            st.target != held and seq.phase is Phase.MANIPULATE)))
-        if freeze:
-            st.x_o[0], st.x_o[1] = self._freeze_at if self._frozen else (u, v)
-            st.xd_o[0] = st.xd_o[1] = 0.0
-            if not self._frozen:
-                self._freeze_at = (u, v)
-        if freeze != self._frozen:
+        if held is not None:
+            freeze = seq.phase is Phase.CLOSE or (
+                st.target != held and seq.phase is Phase.MANIPULATE)
+            if freeze:
+                st.x_o[0], st.x_o[1] = self._freeze_at if self._frozen else (u, v)
+                st.xd_o[0] = st.xd_o[1] = 0.0
+                if not self._frozen:
+                    self._freeze_at = (u, v)
+        else:
+            freeze = False
+        if freeze is not self._frozen:
             self._frozen = freeze
             self._switches_seen = -1   # restart the ẍ_o filter
         # The feed-forward ẋ_o is limited like sat(αΔx): inside a weight's transition
@@ -252,15 +272,13 @@ class TwoLevelController:
             return self._faulted(out, t)
         r = sliding_torque(self.gains, self.robot.arm, (q0, q1, q2), (qd0, qd1, qd2), (u, v),
                            J, Jd, (ud, vd), st.x_o, st.xd_o, self._xddo)
-        tau, ok = limit_torque(r[:3], self._tau_max)
+        tau, ok = limit_torque(r, self._tau_max)
         if not ok:
             self._fault = "nonfinite_torque"
             return self._faulted(out, t)
 
         out._tau = tau
-        out.saturated = tau[0] != r[0] or tau[1] != r[1] or tau[2] != r[2]
-        out._s = r[3:6]
-        out.V = r[6]
+        out._r = r
         out.grip = seq.grip
         out._x = (u, v)
         out._xd = (ud, vd)
@@ -273,6 +291,12 @@ class TwoLevelController:
         out.event = event
         out.fault = None
         return out
+
+    def _compose_gates(self) -> None:
+        """One a-gate per wire from the sequencer's hold/defer and the blocked marks."""
+        seq, g = self.seq, self._a_gate
+        for i in range(self.n_wires):
+            g[i] = HOLD if seq.hold[i] else (SKIP if self._blocked[i] or seq.defer[i] else FREE)
 
     def _update_blocked(self, target: int | None, held: int | None) -> None:
         """Mark the target's groove blocked when another wire lies in it (and clear
@@ -298,16 +322,16 @@ class TwoLevelController:
                     if dx * dx + dy * dy <= r2:
                         occupied = True
                         break
-            blocked[i] = occupied
+            if blocked[i] != occupied:
+                blocked[i] = occupied
+                self._block_version += 1
             any_b = any_b or occupied
         self._any_blocked = any_b or (self._any_blocked and any(blocked))
 
     def _faulted(self, out: ControlOutput, t: float) -> ControlOutput:
         first = out.phase is not Phase.FAULT
         out._tau = (0.0,) * self.robot.n
-        out._s = (0.0,) * self.robot.n
-        out.V = 0.0
-        out.saturated = False
+        out._r = (0.0,) * 7
         out.grip = self.seq.grip  # a fault does not drop a held wire; the supervisor decides
         out.phase = Phase.FAULT
         out.fault = self._fault

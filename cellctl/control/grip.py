@@ -99,6 +99,7 @@ class GripSequencer:
             self.seated[found] = False
             self.escape_since[found] = None
             self.defer[found] = False  # an escaped wire may interrupt the held one
+            self.switches += 1
         return found
 
     def update(self, t: float, x: float, y: float, speed: float, target: int | None,

@@ -8,8 +8,9 @@ from __future__ import annotations
 
 
 def limit_torque(tau: tuple, tau_max: tuple) -> tuple[tuple, bool]:
-    """(limited τ, ok). ok is False when any component was NaN or ±Inf."""
-    t0, t1, t2 = tau
+    """(limited τ, ok) from the first three values of `tau`. ok is False when any
+    component was NaN or ±Inf."""
+    t0, t1, t2 = tau[0], tau[1], tau[2]
     chk = t0 + t1 + t2
     if chk - chk != 0.0:  # NaN or ±Inf (inf − inf is NaN)
         return (0.0, 0.0, 0.0), False

@@ -36,7 +36,8 @@ from cellctl.model.visual_robot import damp_near_singular
 
 
 class SlidingGains:
-    __slots__ = ("Kp", "Ks", "alpha", "k_null", "kg", "phi", "v_max", "z_scale", "z_work")
+    __slots__ = ("Kp", "Ks", "alpha", "k_null", "kg", "packed", "phi", "v_max", "z_scale",
+                 "z_work")
 
     def __init__(self, alpha: float, Ks, Kp, kg: float, phi: float, v_max: float,
                  k_null: float, z_work: float, z_scale: float = 1000.0):
@@ -50,11 +51,12 @@ class SlidingGains:
         self.z_work = float(z_work)
         self.z_scale = float(z_scale)
 
-
-def _sat_sign(s: float, phi: float) -> float:
-    v = s / phi
-    return 1.0 if v > 1.0 else (-1.0 if v < -1.0 else v)
-
+    def __setattr__(self, name, value):
+        object.__setattr__(self, name, value)
+        if name in ("Ks", "Kp", "kg", "phi") and all(
+                hasattr(self, k) for k in ("Ks", "Kp", "kg", "phi")):
+            # (K_s0, K_s1, K_s2, K_p0, K_p1, k_g, 1/φ): one tuple read in the hot path
+            object.__setattr__(self, "packed", (*self.Ks, *self.Kp, self.kg, 1.0 / self.phi))
 
 def sliding_torque(gn: SlidingGains, arm, q, qd, x, J, Jd, xdot, x_o, xd_o, xdd_o) -> tuple:
     """Eqs. (9), (10), (12). All arguments are float tuples; returns
@@ -117,21 +119,24 @@ def sliding_torque(gn: SlidingGains, arm, q, qd, x, J, Jd, xdot, x_o, xd_o, xdd_
     qrd2 = (qnd2 + m2 + J02 * gz0 + J12 * gz1) / zs
     # eq. (9)
     s0, s1, s2 = qd0 - qr0, qd1 - qr1, qd2 - qr2
-    # eq. (2) terms of the nominal model, closed form (cellctl.model.scara)
-    M11, M12, M22 = arm.mass_scalar(q1)
-    M33 = arm.p.m3
-    h = -arm.b * math.sin(q1)
-    # eq. (10)
-    Ks0, Ks1, Ks2 = gn.Ks
-    Kp0, Kp1 = gn.Kp
+    # eq. (2) terms of the nominal model, closed form (cellctl.model.scara: a, b, d, m3, g)
+    ma, mb, md, M33, g3 = arm.dyn
+    bc = mb * math.cos(q1)
+    M11, M12, M22 = ma + 2.0 * bc, md + bc, md
+    h = -mb * math.sin(q1)
+    # eq. (10); sgn(s) smoothed as sat(s/φ)
+    Ks0, Ks1, Ks2, Kp0, Kp1, kg, iphi = gn.packed
     kp0, kp1 = Kp0 * dx0, Kp1 * dx1
-    kg, phi = gn.kg, gn.phi
-    tau0 = (-Ks0 * s0 - (J00 * kp0 + J10 * kp1) - kg * _sat_sign(s0, phi)
+    g0, g1, g2 = s0 * iphi, s1 * iphi, s2 * iphi
+    g0 = 1.0 if g0 > 1.0 else (-1.0 if g0 < -1.0 else g0)
+    g1 = 1.0 if g1 > 1.0 else (-1.0 if g1 < -1.0 else g1)
+    g2 = 1.0 if g2 > 1.0 else (-1.0 if g2 < -1.0 else g2)
+    tau0 = (-Ks0 * s0 - (J00 * kp0 + J10 * kp1) - kg * g0
             + M11 * qrd0 + M12 * qrd1 + h * qd1 * qr0 + h * (qd0 + qd1) * qr1)
-    tau1 = (-Ks1 * s1 - (J01 * kp0 + J11 * kp1) - kg * _sat_sign(s1, phi)
+    tau1 = (-Ks1 * s1 - (J01 * kp0 + J11 * kp1) - kg * g1
             + M12 * qrd0 + M22 * qrd1 - h * qd0 * qr0)
-    tau2 = (-Ks2 * s2 - (J02u * kp0 + J12u * kp1) - kg * _sat_sign(s2, phi)
-            + M33 * qrd2 + arm.g3)
+    tau2 = (-Ks2 * s2 - (J02u * kp0 + J12u * kp1) - kg * g2
+            + M33 * qrd2 + g3)
     # eq. (12)
     V = 0.5 * (s0 * (M11 * s0 + M12 * s1) + s1 * (M12 * s0 + M22 * s1) + M33 * s2 * s2
                + dx0 * kp0 + dx1 * kp1)

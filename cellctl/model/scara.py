@@ -73,6 +73,7 @@ class ScaraArm:
         self.d = p.I2 + p.m2 * p.lc2**2 + p.I3 + p.m3 * p.l2**2
         self.g3 = p.m3 * p.g0
         self.tau_max = np.array(p.tau_max, dtype=float)
+        self.dyn = (self.a, self.b, self.d, p.m3, self.g3)  # the hot path's constants
 
     @classmethod
     def from_config(cls, rc: RobotConfig) -> ScaraArm:
