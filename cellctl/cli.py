@@ -54,6 +54,39 @@ def _cmd_sim(args) -> int:
     return sim_main(args)
 
 
+def _cmd_calibrate(args) -> int:
+    import cv2
+
+    from cellctl import calibration as cal
+
+    try:
+        if args.calibrate_cmd == "intrinsics":
+            try:
+                cols, rows = (int(v) for v in args.board.lower().split("x"))
+            except ValueError:
+                print(f"--board {args.board!r}: expected COLSxROWS inner corners, e.g. 9x6",
+                      file=sys.stderr)
+                return 1
+            images = []
+            for p in args.images:
+                img = cv2.imread(p, cv2.IMREAD_GRAYSCALE)
+                if img is None:
+                    raise cal.CalibrationError(f"{p}: cannot read an image")
+                images.append(img)
+            res = cal.calibrate_intrinsics(images, (cols, rows), args.square_mm / 1000.0)
+        else:
+            cfg = load_config(args.config)
+            q, uv = cal.read_samples(args.samples)
+            res = cal.calibrate_handeye(cfg, q, uv)
+    except cal.CalibrationError as e:
+        print(f"cellctl calibrate {args.calibrate_cmd}: {e}", file=sys.stderr)
+        return 1
+    cal.write(args.output, res, f"cellctl calibrate {args.calibrate_cmd}")
+    print(f"{args.output}: reprojection RMS {res['reprojection_rms_px']:.3f} px; name it in "
+          f"the config as camera.calibration_file")
+    return 0
+
+
 def _vision(name: str, args) -> int:
     from cellctl.vision import cli as vcli
 
@@ -101,6 +134,20 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--config", default=str(DEFAULT_CONFIG))
     t.add_argument("--bayer", choices=["BG", "RG", "GB", "GR"], default=None)
     t.set_defaults(func=lambda a: _vision("cmd_teach", a))
+
+    cal = sub.add_parser("calibrate", help="camera intrinsics and camera-robot pose")
+    csub2 = cal.add_subparsers(dest="calibrate_cmd", required=True)
+    ci = csub2.add_parser("intrinsics", help="from checkerboard images (OpenCV)")
+    ci.add_argument("images", nargs="+", metavar="IMAGE")
+    ci.add_argument("--board", default="9x6", help="inner corners, COLSxROWS")
+    ci.add_argument("--square-mm", type=float, required=True)
+    ci.add_argument("-o", "--output", required=True)
+    ci.set_defaults(func=_cmd_calibrate)
+    ch = csub2.add_parser("handeye", help="camera pose from gripper poses and image points")
+    ch.add_argument("samples", help="CSV: q0_rad,q1_rad,q2_m,u_px,v_px per sample")
+    ch.add_argument("--config", default=str(DEFAULT_CONFIG))
+    ch.add_argument("-o", "--output", required=True)
+    ch.set_defaults(func=_cmd_calibrate)
 
     s = sub.add_parser("sim", help="one closed-loop run of the simulated cell")
     s.add_argument("scenario", choices=["exp1", "exp2", "exp3", "random"])

@@ -102,6 +102,10 @@ class CameraConfig(_Strict):
     )
     intrinsics: CameraIntrinsics
     pose: CameraPose
+    # `cellctl calibrate` output (relative to the config's folder): its intrinsics and
+    # pose replace the ones above when the config is loaded
+    calibration_file: str | None = None
+    distortion: list[float] = []  # k1 k2 p1 p2 k3 as calibrated; the model is pinhole
 
 
 class GripperLogicConfig(_Strict):
@@ -384,6 +388,7 @@ def load_config(path: str | os.PathLike | None = None,
     if not isinstance(data, dict):
         raise ConfigError(str(p), [("", "the top level must be a mapping of fields")])
     env = _apply_env(data, dict(os.environ if environ is None else environ))
+    _merge_calibration(data, p)
     data["source_dir"] = str(p.resolve().parent)
     try:
         cfg = CellConfig.model_validate(data)
@@ -396,6 +401,21 @@ def load_config(path: str | os.PathLike | None = None,
                                     f"no recipe file {rp}")])
     load_recipe(rp)
     return cfg
+
+
+def _merge_calibration(data: dict, config_path: Path) -> None:
+    cam = data.get("camera")
+    if not isinstance(cam, dict) or not cam.get("calibration_file"):
+        return
+    cp = Path(cam["calibration_file"])
+    if not cp.is_absolute():
+        cp = config_path.resolve().parent / cp
+    cal, _ = _read_yaml(cp)
+    if not isinstance(cal, dict) or not ({"intrinsics", "pose"} & set(cal)):
+        raise ConfigError(str(cp), [("", "a calibration file has intrinsics: and/or pose:")])
+    for key in ("intrinsics", "pose", "distortion"):
+        if key in cal:
+            cam[key] = cal[key]
 
 
 def load_recipe(path: str | os.PathLike) -> Recipe:

@@ -1,0 +1,109 @@
+"""Camera calibration: intrinsics from checkerboard images, and the camera's pose in
+the robot's world frame from gripper positions and where they were seen ("hand-eye").
+
+Both write a calibration file (YAML with `intrinsics:` and/or `pose:`, in the units
+of config/sim.yaml's camera section) that a cell config names in
+`camera.calibration_file`; load_config merges it over the camera section, so the
+robot/camera model uses it.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import cv2
+import numpy as np
+import yaml
+
+from cellctl.config import CellConfig
+from cellctl.model.camera import PinholeCamera
+from cellctl.model.scara import ScaraArm
+
+
+class CalibrationError(ValueError):
+    pass
+
+
+def calibrate_intrinsics(images: list[np.ndarray], board: tuple[int, int],
+                         square_m: float) -> dict:
+    """fx, fy, cx, cy (px) and distortion from ≥ 3 views of a checkerboard with
+    `board` = (columns, rows) inner corners."""
+    cols, rows = board
+    obj = np.zeros((cols * rows, 3), np.float32)
+    obj[:, :2] = np.mgrid[0:cols, 0:rows].T.reshape(-1, 2) * square_m
+    obj_pts, img_pts, size, used = [], [], None, []
+    crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 50, 1e-4)
+    for k, img in enumerate(images):
+        grey = img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+        size = grey.shape[::-1]
+        ok, corners = cv2.findChessboardCorners(grey, (cols, rows))
+        if not ok:
+            continue
+        corners = cv2.cornerSubPix(grey, corners, (7, 7), (-1, -1), crit)
+        obj_pts.append(obj)
+        img_pts.append(corners)
+        used.append(k)
+    if len(obj_pts) < 3:
+        raise CalibrationError(f"the {cols}x{rows} checkerboard was found in {len(obj_pts)} "
+                               f"of {len(images)} images; at least 3 are needed")
+    rms, K, dist, _, _ = cv2.calibrateCamera(obj_pts, img_pts, size, None, None)
+    return {"intrinsics": {"fx_px": float(K[0, 0]), "fy_px": float(K[1, 1]),
+                           "cx_px": float(K[0, 2]), "cy_px": float(K[1, 2])},
+            "distortion": [float(v) for v in dist.ravel()[:5]],
+            "reprojection_rms_px": float(rms), "views_used": used}
+
+
+def rpy_from_matrix(R: np.ndarray) -> tuple[float, float, float]:
+    """Inverse of cellctl.model.camera.rpy_matrix (R = Rz(yaw)·Ry(pitch)·Rx(roll))."""
+    pitch = -math.asin(max(-1.0, min(1.0, R[2, 0])))
+    roll = math.atan2(R[2, 1], R[2, 2])
+    yaw = math.atan2(R[1, 0], R[0, 0])
+    return roll, pitch, yaw
+
+
+def calibrate_handeye(cfg: CellConfig, q: np.ndarray, uv: np.ndarray) -> dict:
+    """The camera pose in the world from joint positions q (N, 3) and the image points
+    uv (N, 2) where the gripper's tool point was seen, with the intrinsics of `cfg`.
+    Vary Z between samples: points in one plane leave the pose less well determined."""
+    q, uv = np.ascontiguousarray(q, float), np.ascontiguousarray(uv, float)
+    if q.ndim != 2 or q.shape[1] != 3 or uv.shape != (len(q), 2):
+        raise CalibrationError(f"expected Nx3 joint positions and Nx2 image points, got "
+                               f"{q.shape} and {uv.shape}")
+    if len(q) < 6:
+        raise CalibrationError(f"{len(q)} samples; at least 6 are needed (20 recommended)")
+    arm = ScaraArm.from_config(cfg.robot)
+    pts = np.array([arm.fk(qi) for qi in q])
+    cam = PinholeCamera.from_config(cfg.camera)
+    ok, rvec, tvec = cv2.solvePnP(pts, uv, cam.K, None, flags=cv2.SOLVEPNP_ITERATIVE)
+    if not ok:
+        raise CalibrationError("solvePnP found no camera pose for these samples")
+    R_cw, _ = cv2.Rodrigues(rvec)
+    R_wc = R_cw.T
+    position = (-R_wc @ tvec).ravel()
+    proj, _ = cv2.projectPoints(pts, rvec, tvec, cam.K, None)
+    err = np.linalg.norm(proj.reshape(-1, 2) - uv, axis=1)
+    return {"pose": {"position_m": [float(v) for v in position],
+                     "rpy_rad": [float(v) for v in rpy_from_matrix(R_wc)]},
+            "reprojection_rms_px": float(np.sqrt(np.mean(err ** 2))),
+            "samples": len(q)}
+
+
+def write(path: str | Path, result: dict, source: str) -> None:
+    doc = {"schema": 1, "source": source}
+    doc.update({k: v for k, v in result.items() if k in ("intrinsics", "pose", "distortion")})
+    doc["quality"] = {k: v for k, v in result.items()
+                      if k in ("reprojection_rms_px", "views_used", "samples")}
+    Path(path).write_text(yaml.safe_dump(doc, sort_keys=False))
+
+
+def read_samples(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
+    """A CSV of hand-eye samples: q0_rad,q1_rad,q2_m,u_px,v_px per line (# comments)."""
+    try:
+        data = np.loadtxt(path, delimiter=",", comments="#", ndmin=2)
+    except (OSError, ValueError) as e:
+        raise CalibrationError(f"{path}: cannot read samples: {e}") from None
+    if data.shape[1] != 5:
+        raise CalibrationError(f"{path}: {data.shape[1]} columns; expected "
+                               f"q0_rad,q1_rad,q2_m,u_px,v_px")
+    return data[:, :3], data[:, 3:]
