@@ -35,12 +35,13 @@ def _frames(cfg: CellConfig, n_cables: int):
         for k, light in enumerate(LIGHTS):
             r = CameraRenderer(cfg, recipe, layout, seed=100 * seed + k,
                                lighting=Lighting(**light))
-            yield recipe, r.render(world, 0.0)
+            yield recipe, r.render(world, 0.0), k
 
 
 def run(cfg: CellConfig, cables: int = 10, repeats: int = 5) -> dict:
     track, reacq, latency, errs = [], [], [], []
-    for recipe, f in _frames(cfg, cables):
+    by_light: dict[int, list] = {}
+    for recipe, f, k_light in _frames(cfg, cables):
         det = WireDetector(ColorTable.from_recipe(recipe), cfg.camera.pixel_format,
                            wire_width_px=cfg.vision.wire_width_px,
                            gripper_radius_px=cfg.vision.gripper_radius_px,
@@ -51,7 +52,9 @@ def run(cfg: CellConfig, cables: int = 10, repeats: int = 5) -> dict:
             tips = det.detect(f.image)
             reacq.append((time.perf_counter() - t0) * 1e3)
         for tp, (u, v) in zip(tips, f.truth_tips_px, strict=True):
-            errs.append(math.hypot(tp.x - u, tp.y - v) if tp.visible else math.inf)
+            e = math.hypot(tp.x - u, tp.y - v) if tp.visible else math.inf
+            errs.append(e)
+            by_light.setdefault(k_light, []).append(e)
         predicted = f.truth_tips_px + 4.0
         for k in range(repeats):
             t0 = time.perf_counter()
@@ -75,7 +78,13 @@ def run(cfg: CellConfig, cables: int = 10, repeats: int = 5) -> dict:
                            "median": round(float(np.median(latency)), 3)},
             "tip_error_px": {"rms": round(float(np.sqrt(np.mean(e[found] ** 2))), 3),
                              "max": round(float(e[found].max()), 3)},
-            "found": f"{int(found.sum())}/{len(e)}"}
+            "found": f"{int(found.sum())}/{len(e)}",
+            "tip_error_by_lighting": [
+                {"lighting": LIGHTS[k] or {"nominal": True},
+                 "rms_px": round(float(np.sqrt(np.mean(np.array(v)[np.isfinite(v)] ** 2))), 3),
+                 "max_px": round(float(np.max(v)), 3),
+                 "over_3px": int(np.sum(np.array(v) > 3.0)), "wires": len(v)}
+                for k, v in sorted(by_light.items())]}
 
 
 def render(res: dict) -> str:
@@ -88,4 +97,11 @@ def render(res: dict) -> str:
         f"  frame → estimate     median {res['latency_ms']['median']:.2f} ms   "
         f"p99 {res['latency_ms']['p99']:.2f} ms",
         f"  tip error            rms {res['tip_error_px']['rms']:.2f} px   "
-        f"max {res['tip_error_px']['max']:.2f} px   (found {res['found']})"])
+        f"max {res['tip_error_px']['max']:.2f} px   (found {res['found']})",
+        *[f"    {_light_name(r['lighting']):<34} rms {r['rms_px']:7.2f} px  max "
+          f"{r['max_px']:7.2f} px  ({r['over_3px']}/{r['wires']} over 3 px)"
+          for r in res["tip_error_by_lighting"]]])
+
+
+def _light_name(d: dict) -> str:
+    return ", ".join(f"{k}={v}" for k, v in d.items()) if d else "nominal"

@@ -5,10 +5,18 @@ For each frame: (1) 2×2-bin the Bayer cells of the region needed (no demosaicin
 each wire by its taught colour; (4) find the tip: the end of the wire's centre line
 farthest from where the wires leave the sheath.
 
-Tip from a mask. The mask pixels within one wire radius r of the farthest extent
-form the round cut end, a half-disk whose centroid lies 4r/(3π) beyond the centre
-line's end T; so T = centroid − 0.424·r·u, u the direction from the sheath exit.
-Moments of that band give sub-pixel precision on the binned image.
+The free end is found along the wire, not by straight-line distance (a wire that
+bends back has points farther from the sheath than its end): the mask is pooled
+onto a coarse grid (4 binned px a cell) whose cells form a graph — neighbours joined
+at their distance, cells across a gap (a stretch hidden under another wire) at three
+times theirs — and the cell farthest from the sheath exit along it (scipy's
+Dijkstra) is the free end; the path's cell a few steps before it gives the wire's
+direction there.
+
+Tip from a mask. Seen from that point back along the wire, the mask pixels within
+one wire radius r of the farthest extent form the round cut end, a half-disk whose
+centroid lies 4r/(3π) beyond the centre line's end T; so T = centroid − 0.424·r·u,
+u the wire's direction at its end. Moments of that band give sub-pixel precision.
 
 Tracking. With predicted tips (the estimator's), only a window around each tip is
 binned and segmented; a wire not found there (or running off the window's outer
@@ -30,6 +38,8 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
 
 from cellctl.vision.bayer import bin2x2, pattern_name
 from cellctl.vision.colors import ColorTable, background_bgr, normalise_lut
@@ -152,8 +162,99 @@ class WireDetector:
             masks[i] = m
             union |= m
         self._locate_sheath(lab, union)
-        return {i: self._tip_from_mask(i, masks[i], 0, 0, g, window=None, scale=2)
-                for i in todo}
+        out = {}
+        for i in todo:
+            end = self._free_end(masks[i])
+            if end is None:
+                out[i] = WireTip(self.colors.wires[i].name, None, None, False, 0.0)
+                continue
+            (ex, ey), back = end
+            if g is not None and math.hypot(ex - g[0], ey - g[1]) <= (
+                    self.grip_r_bin + 2.0 * self.CELL):
+                # the wire's path ends at the gripper's silhouette: it runs on under it
+                out[i] = WireTip(self.colors.wires[i].name, 2.0 * g[0] + 0.5,
+                                 2.0 * g[1] + 0.5, True, 0.5, at_gripper=True)
+                continue
+            out[i] = self._refine_end(i, masks[i], ex, ey, back, g)
+        return out
+
+    CELL = 4  # binned px per cell of the coarse grid the free end is searched on
+
+    GAP_CELLS = 40.0   # the longest stretch a wire may be hidden (e.g. under another)
+    MIN_PIECE = 6      # cells: smaller pieces are specks of a similar colour, not wire
+    GAP_COST = 3.0     # a jump across a gap costs this many times its length
+
+    def _free_end(self, m: np.ndarray):
+        """((x, y) of the free end's cell centre, (x, y) a few cells back along the
+        wire), binned px; None when the wire is not in the mask.
+
+        The wire's cells are a graph: neighbours joined at their distance, cells
+        across a gap (the wire hidden under another) at GAP_COST times theirs; the
+        free end is the cell farthest from the sheath exit along that graph."""
+        c = self.CELL
+        h, w = m.shape
+        hc, wc = h // c, w // c
+        pooled = cv2.resize(m[: hc * c, : wc * c], (wc, hc), interpolation=cv2.INTER_AREA)
+        core = (pooled >= 64).astype(np.uint8)  # a cell is wire when a quarter of it is
+        _n, labels, stats, _ = cv2.connectedComponentsWithStats(core, connectivity=8)
+        small = np.flatnonzero(stats[:, cv2.CC_STAT_AREA] < self.MIN_PIECE)
+        if len(small):
+            core[np.isin(labels, small)] = 0
+        ys, xs = np.nonzero(core)
+        n = len(xs)
+        if n < 3:
+            return None
+        pts = np.column_stack([xs, ys]).astype(float)
+        sx, sy = (self.sheath_px - 0.5) / 2.0 / c - 0.5
+        start = int(np.argmin((xs - sx) ** 2 + (ys - sy) ** 2))
+        d = np.sqrt(((pts[:, None, :] - pts[None, :, :]) ** 2).sum(-1))
+        cost = np.where(d <= 1.5, d, np.where(d <= self.GAP_CELLS, self.GAP_COST * d, 0.0))
+        dist, pred = dijkstra(csr_matrix(cost), indices=start, return_predecessors=True)
+        reach = np.isfinite(dist)
+        if reach.sum() < 3:
+            return None
+        last = int(np.argmax(np.where(reach, dist, -1.0)))
+        back = last
+        for _ in range(6):
+            p = pred[back]
+            if p < 0:
+                break
+            back = int(p)
+
+        def centre(k):
+            return ((pts[k, 0] + 0.5) * c - 0.5, (pts[k, 1] + 0.5) * c - 0.5)
+
+        return centre(last), centre(back)
+
+    def _refine_end(self, i: int, m: np.ndarray, ex: float, ey: float, back, g) -> WireTip:
+        """The sub-pixel tip from the binned mask around the free end found on the grid."""
+        name = self.colors.wires[i].name
+        r = self.r_bin
+        half = int(3 * self.CELL + 2 * r)
+        x0, y0 = max(0, int(ex) - half), max(0, int(ey) - half)
+        sub = m[y0: int(ey) + half + 1, x0: int(ex) + half + 1]
+        ys, xs = np.nonzero(sub)
+        if len(xs) < max(3.0, 0.5 * r * r):
+            return WireTip(name, None, None, False, 0.0)
+        bx0, by0 = back[0] - x0, back[1] - y0
+        # the wire's direction at its end, from the path; its extent along it
+        ux, uy = ex - back[0], ey - back[1]
+        nu = math.hypot(ux, uy) or 1.0
+        ux, uy = ux / nu, uy / nu
+        along = (xs - bx0) * ux + (ys - by0) * uy
+        ahead = along > 0
+        if not ahead.any():
+            return WireTip(name, None, None, False, 0.0)
+        band = ahead & (along >= float(along[ahead].max()) - r)
+        cx, cy = xs[band].mean(), ys[band].mean()
+        tx = cx - CAP_CENTROID * r * ux + x0
+        ty = cy - CAP_CENTROID * r * uy + y0
+        conf = min(1.0, int(band.sum()) / (0.5 * math.pi * r * r))
+        if g is not None and _touches(xs[band] + x0, ys[band] + y0, g[0], g[1],
+                                      self.grip_r_bin + 1.5):
+            return WireTip(name, 2.0 * g[0] + 0.5, 2.0 * g[1] + 0.5, True, 0.6 * conf,
+                           at_gripper=True)
+        return WireTip(name, 2.0 * tx + 0.5, 2.0 * ty + 0.5, True, conf)
 
     def _track(self, image, i: int, p, g) -> WireTip | None:
         if g is not None:
@@ -239,15 +340,29 @@ class WireDetector:
         off = (scale - 1) / 2.0    # full-res position of a pixel is scale·i + off
         ex = (self.sheath_px[0] - off) / scale - ox
         ey = (self.sheath_px[1] - off) / scale - oy
-        dx, dy = xs - ex, ys - ey
-        d = np.sqrt(dx * dx + dy * dy)
-        dmax = float(d.max())
-        band = d >= dmax - r
+        if window is not None:
+            # In a window around the tip the wire's own direction is known: the principal
+            # axis of its pixels, pointing away from the sheath; the extent along it.
+            mx, my = xs.mean(), ys.mean()
+            cxx, cyy = ((xs - mx) ** 2).mean(), ((ys - my) ** 2).mean()
+            cxy = ((xs - mx) * (ys - my)).mean()
+            ang = 0.5 * math.atan2(2.0 * cxy, cxx - cyy)
+            ux, uy = math.cos(ang), math.sin(ang)
+            if ux * (mx - ex) + uy * (my - ey) < 0:
+                ux, uy = -ux, -uy
+            along = (xs - mx) * ux + (ys - my) * uy
+            band = along >= float(along.max()) - r
+        else:
+            dx, dy = xs - ex, ys - ey
+            d = np.sqrt(dx * dx + dy * dy)
+            band = d >= float(d.max()) - r
         bx, by = xs[band].mean(), ys[band].mean()
-        ux, uy = bx - ex, by - ey
-        nu = math.hypot(ux, uy) or 1.0
-        tx = bx - CAP_CENTROID * r * ux / nu
-        ty = by - CAP_CENTROID * r * uy / nu
+        if window is None:
+            ux, uy = bx - ex, by - ey
+            nu = math.hypot(ux, uy) or 1.0
+            ux, uy = ux / nu, uy / nu
+        tx = bx - CAP_CENTROID * r * ux
+        ty = by - CAP_CENTROID * r * uy
         if window is not None:
             ww, wh = window
             # the wire runs on past the window's edge: the tip is not in this window
@@ -256,13 +371,22 @@ class WireDetector:
         conf = min(1.0, int(band.sum()) / (0.5 * math.pi * r * r))
         x_full, y_full = scale * (tx + ox) + off, scale * (ty + oy) + off
         if g is not None:
-            # the far end runs into the gripper's silhouette: it is held (or about to be)
+            # The wire's far end touches the gripper's silhouette: the wire runs on under
+            # it (held, or occluded), so its own end is not what we see.
             rg = self.grip_r_bin * 2.0 / scale
-            # (within one and a half wire widths of its edge: where a cut-off wire ends)
-            if math.hypot(tx + ox - g[0], ty + oy - g[1]) <= rg + 3.0 * r:
+            gx0, gy0 = g[0] - ox, g[1] - oy
+            if _touches(xs[band], ys[band], gx0, gy0, rg + 1.5):
                 gx, gy = scale * g[0] + off, scale * g[1] + off
                 return WireTip(name, gx, gy, True, 0.6 * conf, at_gripper=True)
         return WireTip(name, x_full, y_full, True, conf)
 
 
+def _touches(xs, ys, gx: float, gy: float, radius: float) -> bool:
+    """Some of the points lie within `radius` of (gx, gy)."""
+    if len(xs) == 0:
+        return False
+    return bool(((xs - gx) ** 2 + (ys - gy) ** 2).min() <= radius * radius)
+
+
 _K3 = np.ones((3, 3), np.uint8)
+_K5 = np.ones((5, 5), np.uint8)
