@@ -28,6 +28,7 @@ class GripSequencer:
         self.cfg = cfg
         self.close_r2 = cfg.close_radius_px ** 2
         self.seat_r2 = cfg.seat_tol_px ** 2
+        self.occl_r2 = cfg.occlusion_radius_px ** 2
         self.grip_ok = [False] * n_wires
         self.hold = [False] * n_wires
         self.defer = [False] * n_wires
@@ -80,12 +81,19 @@ class GripSequencer:
             self.realign_since = t
         return t - self.realign_since >= self.cfg.escape_window_s
 
-    def _escapes(self, t: float, st: CompositeState) -> int | None:
-        """The highest-priority seated wire whose a_j has stayed above ½ long enough."""
+    def _escapes(self, t: float, st: CompositeState, x: float, y: float,
+                 grooves: list) -> int | None:
+        """The highest-priority seated wire whose a_j has stayed above ½ long enough —
+        not counting wires whose groove the gripper is working next to (occluded)."""
         found = None
         win = self.cfg.escape_window_s
+        occ2 = self.occl_r2
         for j in range(self.n):
             if not self.seated[j]:
+                continue
+            gx, gy = grooves[j]
+            if (gx - x) * (gx - x) + (gy - y) * (gy - y) < occ2:
+                self.escape_since[j] = None
                 continue
             if st.raw_a[j] > 0.5:
                 since = self.escape_since[j]
@@ -113,7 +121,7 @@ class GripSequencer:
                 # A wire first seen inside its groove region counts as already aligned.
                 self.seen[i] = True
                 self.seated[i] = st.raw_a[i] < 0.5
-        escaped = self._escapes(t, st)
+        escaped = self._escapes(t, st, x, y, grooves)
         if escaped is not None:
             event = (Decision.ESCAPED, escaped)
         at_rest = speed <= cfg.rest_speed_px_s
