@@ -105,10 +105,14 @@ class CameraRenderer:
         self._static_raw = raw
         n = max(0.0, lighting.noise_dn)
         shape = raw.shape
-        # A small bank of noise fields, cycled with random offsets: Gaussian noise for a
-        # whole frame each time would cost more than the rest of the rendering.
-        self._noise = [np.clip(self.rng.normal(0, n, shape), -40, 40).astype(np.int16)
-                       for _ in range(3)] if n > 0 else []
+        # A bank of noise fields drawn once, one chosen at random per frame, each kept as
+        # its positive and negative parts so that OpenCV's saturating add/subtract apply
+        # it: Gaussian noise for a whole frame each time would cost more than the rest.
+        self._noise = []
+        for _ in range(6 if n > 0 else 0):
+            z = np.clip(np.round(self.rng.normal(0, n, shape)), -40, 40)
+            self._noise.append((np.maximum(z, 0).astype(np.uint8),
+                                np.maximum(-z, 0).astype(np.uint8)))
 
     def _proj(self, xy) -> np.ndarray:
         pts = np.column_stack([np.asarray(xy, float), np.full(len(xy), self.layout.z_m)])
@@ -147,7 +151,8 @@ class CameraRenderer:
         if not np.allclose(gains, 1.0):
             bgr = np.clip(bgr.astype(np.float32) * gains, 0, 255).astype(np.uint8)
         if L.blur_px > 0:
-            bgr = cv2.GaussianBlur(bgr, (0, 0), L.blur_px)
+            k = 2 * int(np.ceil(2.5 * L.blur_px)) + 1   # ±2.5σ: the blur the optics give
+            bgr = cv2.GaussianBlur(bgr, (k, k), L.blur_px)
         return bgr
 
     # ---- one frame ------------------------------------------------------------
@@ -177,10 +182,9 @@ class CameraRenderer:
         else:
             out[r0:r1, c0:c1] = roi
         if self._noise:
-            nz = self._noise[self.frame_id % len(self._noise)]
-            dy, dx = 2 * int(self.rng.integers(0, 8)), 2 * int(self.rng.integers(0, 8))
-            nz = np.roll(nz, (dy, dx), axis=(0, 1))
-            out = np.clip(out.astype(np.int16) + nz, 0, 255).astype(np.uint8)
+            plus, minus = self._noise[int(self.rng.integers(0, len(self._noise)))]
+            cv2.add(out, plus, dst=out)
+            cv2.subtract(out, minus, dst=out)
         tips = np.array([w[-1] for w in wires_px])
         visible = np.linalg.norm(tips - tool, axis=1) > r_grip
         return Frame(out, t, self.frame_id, self.pattern, tips, visible, tool)

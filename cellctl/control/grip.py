@@ -45,6 +45,7 @@ class GripSequencer:
         self.realign_since: float | None = None
         self.escape_since: list[float | None] = [None] * self.n
         self.home_reported = False
+        self._esc_tick = 0
         self.losses = [0] * self.n  # lost grips per wire in this cable
         self.seats = [0] * self.n   # times each wire was released at its groove
         self.fault: str | None = None
@@ -121,7 +122,14 @@ class GripSequencer:
                 # A wire first seen inside its groove region counts as already aligned.
                 self.seen[i] = True
                 self.seated[i] = st.raw_a[i] < 0.5
-        escaped = self._escapes(t, st, x, y, grooves)
+        # Escapes need a_j above ½ for escape_window_s (30 ms): a look every 4 steps
+        # is as good, and the scan over every seated wire is the sequencer's costliest part.
+        self._esc_tick += 1
+        if self._esc_tick >= 4 or self.phase is Phase.MANIPULATE:
+            self._esc_tick = 0
+            escaped = self._escapes(t, st, x, y, grooves)
+        else:
+            escaped = None
         if escaped is not None:
             event = (Decision.ESCAPED, escaped)
         at_rest = speed <= cfg.rest_speed_px_s

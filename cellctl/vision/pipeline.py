@@ -181,7 +181,7 @@ class WireDetector:
     CELL = 4  # binned px per cell of the coarse grid the free end is searched on
 
     GAP_CELLS = 40.0   # the longest stretch a wire may be hidden (e.g. under another)
-    MIN_PIECE = 6      # cells: smaller pieces are specks of a similar colour, not wire
+    MIN_PIECE = 8      # cells: smaller pieces are specks of a similar colour, not wire
     GAP_COST = 3.0     # a jump across a gap costs this many times its length
 
     def _free_end(self, m: np.ndarray):
