@@ -22,7 +22,7 @@ import numpy as np
 from cellctl.config import CellConfig, load_config
 from cellctl.control import Decision, TwoLevelController
 from cellctl.vision.estimator import TipEstimator
-from sim_backend.camera_feed import TruthCameraFeed
+from sim_backend.camera_feed import CameraFeed
 from sim_backend.scenarios import build
 from sim_backend.world import SimWorld
 
@@ -66,7 +66,7 @@ def run(cfg: CellConfig, scenario: str, recipe_name: str | None = None, seed: in
     measure = None
     if vision == "pipeline":
         measure = _pipeline_measure(cfg, recipe, sc.layout, world, ctrl, est, seed)
-    feed = TruthCameraFeed(world, cam.fps, cam.latency_s, cfg.sim.camera_latency_jitter_s,
+    feed = CameraFeed(world, cam.fps, cam.latency_s, cfg.sim.camera_latency_jitter_s,
                            cfg.sim.camera_noise_px, rng, sc.camera_faults, measure)
     tr = Trace()
     n = len(recipe.wires)

@@ -18,7 +18,7 @@ import numpy as np
 from sim_backend.disturbances import CameraFault
 
 
-class TruthCameraFeed:
+class CameraFeed:
     def __init__(self, world, fps: float, latency_s: float, jitter_s: float, noise_px: float,
                  rng: np.random.Generator, faults: list[CameraFault] | None = None,
                  measure=None):

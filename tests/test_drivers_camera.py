@@ -152,3 +152,22 @@ def test_pylon_frames_through_the_detector(emulator_run, cfg):
                         sheath_px=cfg.vision.sheath_px).detect(img)
     for t, (u, v) in zip(tips, frame.truth_tips_px, strict=True):
         assert t.visible and np.hypot(t.x - u, t.y - v) < 3.5
+
+
+def test_sim_camera_renders_once_per_frame_period(cfg):
+    from scenes import scene
+
+    _, world, renderer, _ = scene(cfg, 2)
+    cam = registry.make("camera", "sim", world=world, renderer=renderer, fps=60.0)
+    with pytest.raises(DriverConfigError, match="needs the simulated world"):
+        registry.make("camera", "sim").configure()
+    cam.configure()
+    cam.activate()
+    a = cam.latest()
+    assert a.image.shape == (1024, 1280) and a.pixel_format == "BayerBG8" and a.id == 1
+    world.step()
+    assert cam.latest() is a                     # same frame period: no new render
+    for _ in range(17):
+        world.step()
+    b = cam.latest()
+    assert b.id == 2 and b.t == pytest.approx(1 / 60)

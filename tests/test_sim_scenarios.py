@@ -94,3 +94,15 @@ def test_pipeline_vision_runs_rendered_frames_through_the_detector(root):
     s = json.loads(r.stdout)
     assert r.returncode == 0 and s["success"] and s["vision"] == "pipeline"
     assert s["aligned_order"] == ["red", "white", "green", "black"]
+
+
+def test_realtime_paces_to_the_wall_clock(root):
+    import os
+
+    env = {**os.environ, "CELLCTL__SIM__MAX_TIME_S": "0.4"}
+    r = subprocess.run([sys.executable, "-m", "cellctl.cli", "sim", "exp1", "--realtime",
+                        "--json"], capture_output=True, text=True, cwd=root, env=env)
+    s = json.loads(r.stdout)
+    assert s["sim_time_s"] == pytest.approx(0.4, abs=0.01)
+    assert s["wall_time_s"] >= 0.38              # not faster than real time
+    assert s["fault"] == "timeout" and r.returncode == 1

@@ -42,19 +42,6 @@ def demosaic(raw: np.ndarray, pattern: str) -> np.ndarray:
     return cv2.cvtColor(raw, OPENCV_DEMOSAIC[pattern_name(pattern)])
 
 
-def sample4x4(raw: np.ndarray, pattern: str) -> np.ndarray:
-    """Quarter-resolution BGR for a coarse look: one Bayer cell out of each 4×4 block,
-    by slicing alone (no arithmetic); pixel (i, j) sits at full-res (4i + 0.5, 4j + 0.5)."""
-    (br, bc), (rr, rc) = _BR[pattern_name(pattern)]
-    h, w = raw.shape
-    h4, w4 = h // 4, w // 4
-    out = np.empty((h4, w4, 3), np.uint8)
-    out[..., 0] = raw[br:4 * h4:4, bc:4 * w4:4]
-    out[..., 1] = raw[br:4 * h4:4, (1 - bc):4 * w4:4]
-    out[..., 2] = raw[rr:4 * h4:4, rc:4 * w4:4]
-    return out
-
-
 def bin2x2(raw: np.ndarray, pattern: str, r0: int = 0, c0: int = 0, r1: int | None = None,
            c1: int | None = None) -> np.ndarray:
     """Half-resolution BGR of the window [r0:r1, c0:c1] (full-res, snapped to even):

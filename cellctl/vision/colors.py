@@ -185,12 +185,6 @@ def normalise_lut(table_bgr: np.ndarray) -> list[np.ndarray]:
     return luts
 
 
-def normalised_lab(bgr: np.ndarray, table_bgr: np.ndarray, luts=None) -> np.ndarray:
-    luts = luts or normalise_lut(table_bgr)
-    norm = cv2.merge([cv2.LUT(bgr[..., c].copy(), luts[c]) for c in range(3)])
-    return cv2.cvtColor(norm, cv2.COLOR_BGR2Lab)
-
-
 def lab_of_bgr(bgr, table_bgr) -> np.ndarray:
     px = np.array(bgr, float).reshape(1, 1, 3)
     g = REF_GREY / np.maximum(1.0, np.asarray(table_bgr, float))

@@ -311,63 +311,37 @@ class WireDetector:
         self.sheath_px = np.array([2.0 * xs[j] + 0.5, 2.0 * ys[j] + 0.5])
 
     def _tip_from_mask(self, i: int, m: np.ndarray, ox: int, oy: int, g,
-                       window, scale: int) -> WireTip | None:
-        """Tip of wire i in mask m, whose pixel (0, 0) is (ox, oy) on an image of
-        `scale` full-res px per pixel; g the gripper on that image."""
+                       window: tuple[int, int], scale: int) -> WireTip | None:
+        """Tip of wire i in a tracking window's mask m, whose pixel (0, 0) is (ox, oy)
+        on an image of `scale` full-res px per pixel; g the gripper on that image.
+        None when the tip is not in the window (the caller re-acquires)."""
         name = self.colors.wires[i].name
         ys, xs = np.nonzero(m)
         r = self.r_bin * 2.0 / scale
         min_px = max(3.0, 0.5 * r * r)
         if len(xs) < min_px:
-            return None if window is not None else WireTip(name, None, None, False, 0.0)
-        if window is None and len(xs) > 50:
-            # Drop small blobs (stray pixels of a similar colour must not be the tip) but
-            # keep every sizeable piece: a wire crossed by another falls apart in two.
-            _n, labels, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
-            areas = stats[1:, cv2.CC_STAT_AREA]
-            keep = 1 + np.flatnonzero(areas >= max(4.0 * r * r, 0.15 * areas.max()))
-            # only look inside the kept blobs' bounding box (a whole-frame scan costs ms)
-            x0 = int(stats[keep, cv2.CC_STAT_LEFT].min())
-            y0 = int(stats[keep, cv2.CC_STAT_TOP].min())
-            x1 = int((stats[keep, cv2.CC_STAT_LEFT] + stats[keep, cv2.CC_STAT_WIDTH]).max())
-            y1 = int((stats[keep, cv2.CC_STAT_TOP] + stats[keep, cv2.CC_STAT_HEIGHT]).max())
-            sel = np.isin(labels[y0:y1, x0:x1], keep)
-            ys, xs = np.nonzero(sel)
-            ys += y0
-            xs += x0
-            if len(xs) < min_px:
-                return WireTip(name, None, None, False, 0.0)
+            return None
         off = (scale - 1) / 2.0    # full-res position of a pixel is scale·i + off
         ex = (self.sheath_px[0] - off) / scale - ox
         ey = (self.sheath_px[1] - off) / scale - oy
-        if window is not None:
-            # In a window around the tip the wire's own direction is known: the principal
-            # axis of its pixels, pointing away from the sheath; the extent along it.
-            mx, my = xs.mean(), ys.mean()
-            cxx, cyy = ((xs - mx) ** 2).mean(), ((ys - my) ** 2).mean()
-            cxy = ((xs - mx) * (ys - my)).mean()
-            ang = 0.5 * math.atan2(2.0 * cxy, cxx - cyy)
-            ux, uy = math.cos(ang), math.sin(ang)
-            if ux * (mx - ex) + uy * (my - ey) < 0:
-                ux, uy = -ux, -uy
-            along = (xs - mx) * ux + (ys - my) * uy
-            band = along >= float(along.max()) - r
-        else:
-            dx, dy = xs - ex, ys - ey
-            d = np.sqrt(dx * dx + dy * dy)
-            band = d >= float(d.max()) - r
+        # In a window around the tip the wire's own direction is known: the principal
+        # axis of its pixels, pointing away from the sheath; the extent along it.
+        mx, my = xs.mean(), ys.mean()
+        cxx, cyy = ((xs - mx) ** 2).mean(), ((ys - my) ** 2).mean()
+        cxy = ((xs - mx) * (ys - my)).mean()
+        ang = 0.5 * math.atan2(2.0 * cxy, cxx - cyy)
+        ux, uy = math.cos(ang), math.sin(ang)
+        if ux * (mx - ex) + uy * (my - ey) < 0:
+            ux, uy = -ux, -uy
+        along = (xs - mx) * ux + (ys - my) * uy
+        band = along >= float(along.max()) - r
         bx, by = xs[band].mean(), ys[band].mean()
-        if window is None:
-            ux, uy = bx - ex, by - ey
-            nu = math.hypot(ux, uy) or 1.0
-            ux, uy = ux / nu, uy / nu
         tx = bx - CAP_CENTROID * r * ux
         ty = by - CAP_CENTROID * r * uy
-        if window is not None:
-            ww, wh = window
-            # the wire runs on past the window's edge: the tip is not in this window
-            if min(bx, by, ww - 1 - bx, wh - 1 - by) < 1.5:
-                return None
+        ww, wh = window
+        # the wire runs on past the window's edge: the tip is not in this window
+        if min(bx, by, ww - 1 - bx, wh - 1 - by) < 1.5:
+            return None
         conf = min(1.0, int(band.sum()) / (0.5 * math.pi * r * r))
         x_full, y_full = scale * (tx + ox) + off, scale * (ty + oy) + off
         if g is not None:
