@@ -42,6 +42,12 @@ def bench_one(cfg: CellConfig, recipe: str, n_steps: int, seed: int = 0) -> dict
     ctrl = TwoLevelController.from_config(cfg, recipe)
     q, qd, wires = _trajectory(ctrl, n_steps, seed)
     samples = np.empty(n_steps, dtype=np.int64)
+    # The arguments are made before the clock starts: only step() is timed (a numpy row
+    # view alone costs ~0.2 µs).
+    q_rows, qd_rows = list(q), list(qd)
+    w_rows = [wires[k % 50] for k in range(50)]
+    times = [k * 1e-3 for k in range(n_steps)]
+    closed = [k % 7 == 0 for k in range(n_steps)]
     gc.collect()
     gc.freeze()
     gc.disable()
@@ -49,9 +55,9 @@ def bench_one(cfg: CellConfig, recipe: str, n_steps: int, seed: int = 0) -> dict
         clock = time.perf_counter_ns
         step = ctrl.step
         for k in range(n_steps):
-            w = wires[k % 50]
+            t, qk, qdk, w, c = times[k], q_rows[k], qd_rows[k], w_rows[k % 50], closed[k]
             t0 = clock()
-            out = step(k * 1e-3, q[k], qd[k], w, k % 7 == 0)
+            out = step(t, qk, qdk, w, c)
             samples[k] = clock() - t0
             if out.fault is not None:
                 ctrl.reset()

@@ -23,7 +23,6 @@ from cellctl.config import CellConfig, Recipe
 from cellctl.control.composite import FREE, HOLD, SKIP, CompositeState, evaluate
 from cellctl.control.gains import resolve_gains
 from cellctl.control.grip import GripSequencer
-from cellctl.control.output_stage import limit_torque
 from cellctl.control.phases import Decision, Phase
 from cellctl.control.sliding import SlidingGains, sliding_torque
 from cellctl.model.visual_robot import VisualRobot
@@ -115,6 +114,7 @@ class TwoLevelController:
         self._dt_nominal = 1.0 / cfg.loop.rate_hz
         self.seq = GripSequencer(self.n_wires, cc.grip)
         self._kinematics = robot.image_kinematics   # bound once: the hot path's kernel
+        self._arm = robot.arm
         self._st = CompositeState(self.n_wires)
         n = robot.n
         self.out = ControlOutput(n, self.n_wires)
@@ -143,6 +143,8 @@ class TwoLevelController:
         self._t_prev: float | None = None
         self._xdo_prev = [0.0, 0.0]
         self._xddo = [0.0, 0.0]
+        self._acc_dt, self._acc_k = -1.0, 0.0
+        self._vel_dt, self._vel_k = -1.0, 0.0
         self._fault: str | None = None
         self._switches_seen = -1
         self._grasp_off = [0.0, 0.0]
@@ -259,7 +261,9 @@ class TwoLevelController:
             self._switches_seen = seq.switches
             acc[0] = acc[1] = 0.0
         else:
-            k = dt / (self._tau_acc + dt)
+            if dt != self._acc_dt:
+                self._acc_dt, self._acc_k = dt, dt / (self._tau_acc + dt)
+            k = self._acc_k
             am = self._acc_max
             f0 = acc[0] + k * ((xdo0 - prev[0]) / dt - acc[0])
             f1 = acc[1] + k * ((xdo1 - prev[1]) / dt - acc[1])
@@ -270,12 +274,19 @@ class TwoLevelController:
         if seq.fault is not None:
             self._fault = seq.fault
             return self._faulted(out, t)
-        r = sliding_torque(self.gains, self.robot.arm, (q0, q1, q2), (qd0, qd1, qd2), (u, v),
-                           J, Jd, (ud, vd), st.x_o, st.xd_o, self._xddo)
-        tau, ok = limit_torque(r, self._tau_max)
-        if not ok:
+        r = sliding_torque(self.gains, self._arm, q1, q2, qd0, qd1, qd2, u, v, J, Jd, ud, vd,
+                           st.x_o, st.xd_o, self._xddo)
+        # Output stage: a non-finite value anywhere is a fault (zero torque, latched);
+        # otherwise each axis is clipped to ±tau_max on its own, as a drive does.
+        t0_, t1_, t2_ = r[0], r[1], r[2]
+        chk = t0_ + t1_ + t2_
+        if chk - chk != 0.0:
             self._fault = "nonfinite_torque"
             return self._faulted(out, t)
+        m0, m1, m2 = self._tau_max
+        tau = ((m0 if t0_ > m0 else (-m0 if t0_ < -m0 else t0_)),
+               (m1 if t1_ > m1 else (-m1 if t1_ < -m1 else t1_)),
+               (m2 if t2_ > m2 else (-m2 if t2_ < -m2 else t2_)))
 
         out._tau = tau
         out._r = r
@@ -339,29 +350,47 @@ class TwoLevelController:
         return out
 
     def _update_wires(self, dt: float, wires_px, wires_vel_px) -> None:
+        """Wire positions (NaN row: not seen, the last position holds) and velocities:
+        the estimator's when given, else a filtered difference of the positions."""
         rows = wires_px.tolist() if type(wires_px) is np.ndarray else wires_px
         if len(rows) != self.n_wires:
             raise ValueError(f"wires_px has {len(rows)} rows, the recipe {self.n_wires} wires")
-        vels = None
+        known = self._known
+        pos_all, vel_all = self._wire_pos, self._wire_vel
+        if dt != self._vel_dt:
+            self._vel_dt, self._vel_k = dt, dt / (self._tau_vel + dt)
+        k = self._vel_k
         if wires_vel_px is not None:
             vels = wires_vel_px.tolist() if type(wires_vel_px) is np.ndarray else wires_vel_px
-        k = dt / (self._tau_vel + dt)
-        known = self._known
-        for i, (pos, vel, (px, py)) in enumerate(
-                zip(self._wire_pos, self._wire_vel, rows, strict=True)):
-            c = px + py
-            if c - c != 0.0:
-                # Not seen this frame: the last position holds, and its velocity decays.
-                vel[0] -= k * vel[0]
-                vel[1] -= k * vel[1]
-                continue
-            if vels is not None:
+            for i in range(self.n_wires):
+                px, py = rows[i]
+                vel = vel_all[i]
+                c = px + py
+                if c - c != 0.0:          # not seen this frame: its velocity decays
+                    vel[0] -= k * vel[0]
+                    vel[1] -= k * vel[1]
+                    continue
                 vx, vy = vels[i]
                 c = vx + vy
                 if c - c == 0.0:
                     vel[0], vel[1] = vx, vy
-            elif known[i]:
-                vel[0] += k * ((px - pos[0]) / dt - vel[0])
-                vel[1] += k * ((py - pos[1]) / dt - vel[1])
+                pos = pos_all[i]
+                pos[0], pos[1] = px, py
+                known[i] = True
+            return
+        idt = 1.0 / dt
+        for i in range(self.n_wires):
+            px, py = rows[i]
+            vel = vel_all[i]
+            c = px + py
+            if c - c != 0.0:
+                vel[0] -= k * vel[0]
+                vel[1] -= k * vel[1]
+                continue
+            pos = pos_all[i]
+            if known[i]:
+                vel[0] += k * ((px - pos[0]) * idt - vel[0])
+                vel[1] += k * ((py - pos[1]) * idt - vel[1])
+            else:
+                known[i] = True
             pos[0], pos[1] = px, py
-            known[i] = True

@@ -41,6 +41,7 @@ class GripSequencer:
         self.t_mark = 0.0
         self.seated = [False] * self.n
         self.seen = [False] * self.n
+        self.all_seen = False
         self.lost_since: float | None = None
         self.realign_since: float | None = None
         self.escape_since: list[float | None] = [None] * self.n
@@ -117,11 +118,13 @@ class GripSequencer:
         """Advance one step; returns a (Decision, wire) the step made, or None."""
         cfg = self.cfg
         event = None
-        for i in range(self.n):
-            if known[i] and not self.seen[i]:
-                # A wire first seen inside its groove region counts as already aligned.
-                self.seen[i] = True
-                self.seated[i] = st.raw_a[i] < 0.5
+        if not self.all_seen:
+            for i in range(self.n):
+                if known[i] and not self.seen[i]:
+                    # A wire first seen inside its groove region counts as already aligned.
+                    self.seen[i] = True
+                    self.seated[i] = st.raw_a[i] < 0.5
+            self.all_seen = all(self.seen)
         # Escapes need a_j above ½ for escape_window_s (30 ms): a look every 4 steps
         # is as good, and the scan over every seated wire is the sequencer's costliest part.
         self._esc_tick += 1

@@ -58,8 +58,11 @@ class SlidingGains:
             # (K_s0, K_s1, K_s2, K_p0, K_p1, k_g, 1/φ): one tuple read in the hot path
             object.__setattr__(self, "packed", (*self.Ks, *self.Kp, self.kg, 1.0 / self.phi))
 
-def sliding_torque(gn: SlidingGains, arm, q, qd, x, J, Jd, xdot, x_o, xd_o, xdd_o) -> tuple:
-    """Eqs. (9), (10), (12). All arguments are float tuples; returns
+def sliding_torque(gn: SlidingGains, arm, q1: float, q2: float, qd0: float, qd1: float,
+                   qd2: float, x0: float, x1: float, J, Jd, xdot0: float, xdot1: float,
+                   x_o, xd_o, xdd_o) -> tuple:
+    """Eqs. (9), (10), (12), in plain floats (q0 does not enter: the arm turns freely).
+    J, J̇: row-major 6-tuples; x_o, ẋ_o, ẍ_o: 2-sequences. Returns
     (tau0, tau1, tau2, s0, s1, s2, V, dx0, dx1). `arm` supplies M, C and g."""
     J00, J01, J02u, J10, J11, J12u = J
     Jd00, Jd01, Jd02, Jd10, Jd11, Jd12 = Jd
@@ -67,11 +70,9 @@ def sliding_torque(gn: SlidingGains, arm, q, qd, x, J, Jd, xdot, x_o, xd_o, xdd_
     zs = gn.z_scale
     J02, J12 = J02u / zs, J12u / zs
     Jd02, Jd12 = Jd02 / zs, Jd12 / zs
-    q1, q2 = q[1], q[2]
-    qd0, qd1, qd2 = qd
     # Δx = x − x_o and Δẋ
-    dx0, dx1 = x[0] - x_o[0], x[1] - x_o[1]
-    ddx0, ddx1 = xdot[0] - xd_o[0], xdot[1] - xd_o[1]
+    dx0, dx1 = x0 - x_o[0], x1 - x_o[1]
+    ddx0, ddx1 = xdot0 - xd_o[0], xdot1 - xd_o[1]
     # sat(αΔx) and its time derivative
     al = gn.alpha
     nrm = math.sqrt(dx0 * dx0 + dx1 * dx1)
