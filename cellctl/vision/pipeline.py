@@ -38,8 +38,8 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
+from scipy.spatial import cKDTree
 
 from cellctl.vision.bayer import bin2x2, pattern_name
 from cellctl.vision.colors import ColorTable, background_bgr, normalise_lut
@@ -197,19 +197,21 @@ class WireDetector:
         pooled = cv2.resize(m[: hc * c, : wc * c], (wc, hc), interpolation=cv2.INTER_AREA)
         core = (pooled >= 64).astype(np.uint8)  # a cell is wire when a quarter of it is
         _n, labels, stats, _ = cv2.connectedComponentsWithStats(core, connectivity=8)
-        small = np.flatnonzero(stats[:, cv2.CC_STAT_AREA] < self.MIN_PIECE)
-        if len(small):
-            core[np.isin(labels, small)] = 0
-        ys, xs = np.nonzero(core)
+        keep = stats[:, cv2.CC_STAT_AREA] >= self.MIN_PIECE
+        keep[0] = False                          # label 0 is the background
+        ys, xs = np.nonzero(keep[labels])
         n = len(xs)
         if n < 3:
             return None
         pts = np.column_stack([xs, ys]).astype(float)
         sx, sy = (self.sheath_px - 0.5) / 2.0 / c - 0.5
         start = int(np.argmin((xs - sx) ** 2 + (ys - sy) ** 2))
-        d = np.sqrt(((pts[:, None, :] - pts[None, :, :]) ** 2).sum(-1))
-        cost = np.where(d <= 1.5, d, np.where(d <= self.GAP_CELLS, self.GAP_COST * d, 0.0))
-        dist, pred = dijkstra(csr_matrix(cost), indices=start, return_predecessors=True)
+        # only the pairs within a gap's reach (k-d tree, in C): a sparse graph directly
+        tree = cKDTree(pts)
+        pairs = tree.sparse_distance_matrix(tree, self.GAP_CELLS, output_type="coo_matrix")
+        d = pairs.data
+        pairs.data = np.where(d <= 1.5, d, self.GAP_COST * d)
+        dist, pred = dijkstra(pairs.tocsr(), indices=start, return_predecessors=True)
         reach = np.isfinite(dist)
         if reach.sum() < 3:
             return None
