@@ -32,14 +32,13 @@ FREE, HOLD, SKIP = 0, 1, 2   # a_gate values
 class CompositeState:
     """Preallocated per-wire results of one evaluation (no allocation per step)."""
 
-    __slots__ = ("a", "beta_home", "raw_a", "raw_w", "target", "w", "x_o", "xd_o")
+    __slots__ = ("a", "raw_a", "raw_w", "target", "w", "x_o", "xd_o")
 
     def __init__(self, n: int):
         self.w = [0.0] * n        # w_i as used in eq. (5) (after the grip gate)
         self.a = [0.0] * n        # a_i as used in eq. (8) (after the hold gate)
         self.raw_w = [0.0] * n    # eq. (4) itself
         self.raw_a = [0.0] * n    # eq. (7) itself
-        self.beta_home = 0.0      # weight of x_r in eq. (8): Π_j (1 − a_j)
         self.target: int | None = None  # the dominant term of eq. (8) (Table I); None = x_r
         self.x_o = [0.0, 0.0]
         self.xd_o = [0.0, 0.0]
@@ -108,7 +107,6 @@ def evaluate(st: CompositeState, x: float, y: float, xd: float, yd: float,
         ydo += betad * yc + beta * ycd
         P, Pd = P * (1.0 - a), Pd * (1.0 - a) - P * adot
     hx0, hy0 = home
-    st.beta_home = P
     st.target = None if best <= P else target
     st.x_o[0] = xo + P * hx0
     st.x_o[1] = yo + P * hy0
