@@ -92,6 +92,17 @@ EMU = textwrap.dedent("""
     cam2.configure()
     out["pfs"] = [cam2.feature("PixelFormat"), cam2.feature("Width"), cam2.feature("Height")]
     cam2.cleanup()
+    # software trigger: no frame until triggered, then exactly that one
+    import time
+    cam3 = PylonCamera(pixel_format="Mono8", trigger="software", emulation=True)
+    cam3.configure(); cam3.activate()
+    time.sleep(0.3)
+    out["before_trigger"] = cam3.latest() is not None
+    cam3.trigger_software()
+    f3 = cam3.wait_frame(0, 5.0)
+    time.sleep(0.3)
+    out["after_trigger"] = [f3.id, cam3.latest().id]
+    cam3.cleanup()
     for kw, exc in ((dict(serial="nope"), DeviceNotFound),
                     (dict(pixel_format="RGB99"), DriverConfigError),
                     (dict(trigger="sometimes"), DriverConfigError)):
@@ -132,6 +143,13 @@ def test_pylon_feature_file_round_trip(emulator_run):
     assert (d / "cam.pfs").read_text().startswith("# {")
     assert out["pfs"] == ["Mono8", 1280, 1024]
     assert out["saved_while_grabbing"] == "DriverStateError"
+
+
+def test_pylon_software_trigger(emulator_run):
+    out, _, _ = emulator_run
+    assert out["before_trigger"] is False
+    first, later = out["after_trigger"]
+    assert first == later          # one trigger, one frame
 
 
 def test_pylon_errors_are_typed_and_named(emulator_run):
