@@ -158,7 +158,7 @@ def _default_tol(name: str) -> np.ndarray:
     # Achromatic colours are told apart by lightness, chromatic ones by a and b. Black
     # needs a tight band: the dark fixture lies just above it and its slots just below.
     if name == "black":
-        return np.array([7.0, 5.0, 5.0])
+        return np.array([4.5, 5.0, 5.0])
     if name == "white":
         # told from the table by lightness; a clipped channel tints it, so a and b
         # get more room

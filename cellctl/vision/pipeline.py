@@ -38,6 +38,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import cKDTree
 
@@ -188,9 +189,12 @@ class WireDetector:
         """((x, y) of the free end's cell centre, (x, y) a few cells back along the
         wire), binned px; None when the wire is not in the mask.
 
-        The wire's cells are a graph: neighbours joined at their distance, cells
-        across a gap (the wire hidden under another) at GAP_COST times theirs; the
-        free end is the cell farthest from the sheath exit along that graph."""
+        The wire's cells are a graph: 8-neighbours joined at their distance; each two
+        pieces (8-connected runs of cells, the wire cut where another hides it) joined
+        by their closest pair of cells, at GAP_COST times its length when within
+        GAP_CELLS. The free end is the cell farthest from the sheath exit along it.
+        Joining pieces once rather than every cell to every cell within reach keeps
+        the graph sparse: Dijkstra then costs ~0.1 ms rather than ~1 ms a wire."""
         c = self.CELL
         h, w = m.shape
         hc, wc = h // c, w // c
@@ -204,14 +208,35 @@ class WireDetector:
         if n < 3:
             return None
         pts = np.column_stack([xs, ys]).astype(float)
+        index = np.full(core.shape, -1, np.int32)
+        index[ys, xs] = np.arange(n, dtype=np.int32)
+        rows, cols, costs = [], [], []
+        for dx, dy in _HALF_NEIGHBOURHOOD:      # each neighbour pair once; mirrored below
+            x2, y2 = xs + dx, ys + dy
+            inside = (x2 >= 0) & (x2 < wc) & (y2 >= 0) & (y2 < hc)
+            j = np.full(n, -1, np.int32)
+            j[inside] = index[y2[inside], x2[inside]]
+            linked = np.nonzero(j >= 0)[0]
+            rows.append(linked)
+            cols.append(j[linked])
+            costs.append(np.full(len(linked), math.hypot(dx, dy)))
+        piece = labels[ys, xs]
+        members = [np.nonzero(piece == k)[0] for k in np.unique(piece)]
+        for a, ia in enumerate(members):
+            tree = cKDTree(pts[ia])
+            for ib in members[a + 1:]:
+                d, k = tree.query(pts[ib], distance_upper_bound=self.GAP_CELLS)
+                q = int(np.argmin(d))
+                if np.isfinite(d[q]):
+                    rows.append(np.array([ia[k[q]]]))
+                    cols.append(np.array([ib[q]]))
+                    costs.append(np.array([self.GAP_COST * d[q]]))
+        r, cc, wt = np.concatenate(rows), np.concatenate(cols), np.concatenate(costs)
+        graph = csr_matrix((np.concatenate([wt, wt]), (np.concatenate([r, cc]),
+                                                       np.concatenate([cc, r]))), shape=(n, n))
         sx, sy = (self.sheath_px - 0.5) / 2.0 / c - 0.5
         start = int(np.argmin((xs - sx) ** 2 + (ys - sy) ** 2))
-        # only the pairs within a gap's reach (k-d tree, in C): a sparse graph directly
-        tree = cKDTree(pts)
-        pairs = tree.sparse_distance_matrix(tree, self.GAP_CELLS, output_type="coo_matrix")
-        d = pairs.data
-        pairs.data = np.where(d <= 1.5, d, self.GAP_COST * d)
-        dist, pred = dijkstra(pairs.tocsr(), indices=start, return_predecessors=True)
+        dist, pred = dijkstra(graph, indices=start, return_predecessors=True)
         reach = np.isfinite(dist)
         if reach.sum() < 3:
             return None
@@ -281,36 +306,41 @@ class WireDetector:
                                    scale=2)
 
     def _clean(self, m: np.ndarray, g, scale: int) -> np.ndarray:
-        m = cv2.morphologyEx(m, cv2.MORPH_OPEN, _K3)   # the wire is ~10 px wide when binned
+        # A 3×3 median, not an opening: it drops specks and the one-pixel rings that
+        # anti-aliased edges leave in a colour's band (the fixture's slots in black's),
+        # and keeps the three or four pixels of black below its tube's highlight,
+        # which an opening breaks into dots under sensor noise.
+        m = cv2.medianBlur(m, 3)
         if g is not None:
             r = self.grip_r_bin * 2.0 / scale
             cv2.circle(m, (round(g[0]), round(g[1])), round(r), 0, -1)
         return m
 
     def _locate_sheath(self, lab, wires_union) -> None:
-        """Where the wires leave the sheath: the sheath's point nearest the wires
-        (on the binned image, 2 px per pixel)."""
+        """Where the wires leave the sheath: the sheath's point nearest the wires' mean.
+
+        On every other binned pixel (4 full-res px apart): the exit point is the
+        graph search's start, which needs the right cell (16 full-res px), not a
+        sub-pixel point, and a quarter of the pixels is a quarter of the time."""
         lo, hi = self._sheath_bounds
-        s = cv2.morphologyEx(cv2.inRange(lab, lo, hi), cv2.MORPH_OPEN, _K3)
+        s = cv2.medianBlur(cv2.inRange(np.ascontiguousarray(lab[::2, ::2]), lo, hi), 3)
         n, labels, stats, _ = cv2.connectedComponentsWithStats(s, connectivity=8)
         if n <= 1:
             return  # not seen: keep the last (or configured) exit point
         k = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-        if stats[k, cv2.CC_STAT_AREA] < 200:
+        if stats[k, cv2.CC_STAT_AREA] < 50:
             return
         x0, y0 = stats[k, cv2.CC_STAT_LEFT], stats[k, cv2.CC_STAT_TOP]
         x1, y1 = x0 + stats[k, cv2.CC_STAT_WIDTH], y0 + stats[k, cv2.CC_STAT_HEIGHT]
         ys, xs = np.nonzero(labels[y0:y1, x0:x1] == k)
-        ys += y0
-        xs += x0
-        wy, wx = np.nonzero(wires_union[::2, ::2])
-        wy *= 2
-        wx *= 2
+        wy, wx = np.nonzero(wires_union[::4, ::4])
         if len(wx) == 0:
             return
-        d = (xs - wx.mean()) ** 2 + (ys - wy.mean()) ** 2
-        j = int(np.argmin(d))
-        self.sheath_px = np.array([2.0 * xs[j] + 0.5, 2.0 * ys[j] + 0.5])
+        # both grids subsample binned pixels: every 4th there is every 2nd here
+        mx, my = 2.0 * wx.mean(), 2.0 * wy.mean()
+        j = int(np.argmin((xs + x0 - mx) ** 2 + (ys + y0 - my) ** 2))
+        # pixel i here is binned pixel 2i, whose centre is full-res 4i + 0.5
+        self.sheath_px = np.array([4.0 * (xs[j] + x0) + 0.5, 4.0 * (ys[j] + y0) + 0.5])
 
     def _tip_from_mask(self, i: int, m: np.ndarray, ox: int, oy: int, g,
                        window: tuple[int, int], scale: int) -> WireTip | None:
@@ -365,4 +395,5 @@ def _touches(xs, ys, gx: float, gy: float, radius: float) -> bool:
 
 
 _K3 = np.ones((3, 3), np.uint8)
-_K5 = np.ones((5, 5), np.uint8)
+# right, down-left, down, down-right: with their mirrors, all eight neighbours
+_HALF_NEIGHBOURHOOD = ((1, 0), (-1, 1), (0, 1), (1, 1))
