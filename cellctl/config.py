@@ -105,7 +105,9 @@ class CameraConfig(_Strict):
     # `cellctl calibrate` output (relative to the config's folder): its intrinsics and
     # pose replace the ones above when the config is loaded
     calibration_file: str | None = None
-    distortion: list[float] = []  # k1 k2 p1 p2 k3 as calibrated; the model is pinhole
+    # k1 k2 p1 p2 k3 as calibrated: the detector undistorts its tips with it
+    # (cellctl.vision.lens), so the pinhole model and the groove map see pinhole pixels
+    distortion: Annotated[list[float], Field(max_length=5)] = []
 
 
 class GripperLogicConfig(_Strict):

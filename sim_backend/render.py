@@ -68,6 +68,7 @@ class Frame:
     pixel_format: str
     truth_tips_px: np.ndarray = field(default=None)    # (N, 2)
     truth_visible: np.ndarray = field(default=None)    # (N,) tip not under the gripper
+    truth_covered: np.ndarray = field(default=None)    # (N,) tip under a wire drawn later
     tool_px: np.ndarray = field(default=None)          # (2,)
 
 
@@ -187,7 +188,12 @@ class CameraRenderer:
             cv2.subtract(out, minus, dst=out)
         tips = np.array([w[-1] for w in wires_px])
         visible = np.linalg.norm(tips - tool, axis=1) > r_grip
-        return Frame(out, t, self.frame_id, self.pattern, tips, visible, tool)
+        # wires are drawn in order, so a later one covers an earlier one's end
+        reach = (self.wire_px + 2) / 2.0
+        covered = np.array([any(_distance_to_polyline(tips[i], wires_px[j]) < reach
+                                for j in range(i + 1, n)) for i in range(n)])
+        return Frame(out, t, self.frame_id, self.pattern, truth_tips_px=tips,
+                     truth_visible=visible, truth_covered=covered, tool_px=tool)
 
     def _draw_wire(self, img: np.ndarray, pts: np.ndarray, bgr) -> None:
         p = np.round(pts * 16).astype(np.int32).reshape(-1, 1, 2)
@@ -213,3 +219,12 @@ class CameraRenderer:
             y0 = cy + s * (gap + jy)
             cv2.rectangle(img, (round(cx - jx), round(y0 - jy)), (round(cx + jx), round(y0 + jy)),
                           (60, 62, 66), -1)
+
+
+def _distance_to_polyline(p: np.ndarray, line: np.ndarray) -> float:
+    """Shortest distance from point p to the polyline through `line`'s points."""
+    a, b = line[:-1], line[1:]
+    ab = b - a
+    t = np.clip(np.einsum("ij,ij->i", p - a, ab) / np.maximum(
+        np.einsum("ij,ij->i", ab, ab), 1e-12), 0.0, 1.0)
+    return float(np.min(np.linalg.norm(a + t[:, None] * ab - p, axis=1)))

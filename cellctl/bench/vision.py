@@ -4,7 +4,9 @@ Frames come from the simulated camera over random cables and lighting (±30 %
 exposure, white-balance shifts, more noise and blur). Per frame: a whole-frame
 re-acquire, a tracking pass (windows around tips predicted 4 px off), and the
 latency from the frame's arrival to the estimator's updated value (tracking pass +
-estimator update). Tip error is against the renderer's ground truth.
+estimator update). Tip error is against the renderer's ground truth, for both
+passes; a tip the renderer drew under another wire has no true position to be seen
+at and is counted apart: it should come with a low confidence.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from cellctl.vision.colors import ColorTable
 from cellctl.vision.estimator import TipEstimator
 from cellctl.vision.pipeline import WireDetector
 
+LOW_CONFIDENCE = 0.5   # below this a tip says "I may be wrong"
 LIGHTS = [dict(), dict(gain=0.7), dict(gain=1.3), dict(white_balance=(1.2, 1.0, 0.85)),
           dict(white_balance=(0.85, 1.0, 1.2), gain=1.15), dict(noise_dn=3.0, blur_px=1.2)]
 
@@ -39,7 +42,8 @@ def _frames(cfg: CellConfig, n_cables: int):
 
 
 def run(cfg: CellConfig, cables: int = 10, repeats: int = 5) -> dict:
-    track, reacq, latency, errs = [], [], [], []
+    track, reacq, latency, errs, track_errs = [], [], [], [], []
+    covered_conf, clear_low = [], 0
     by_light: dict[int, list] = {}
     for recipe, f, k_light in _frames(cfg, cables):
         det = WireDetector(ColorTable.from_recipe(recipe), cfg.camera.pixel_format,
@@ -51,9 +55,13 @@ def run(cfg: CellConfig, cables: int = 10, repeats: int = 5) -> dict:
             t0 = time.perf_counter()
             tips = det.detect(f.image)
             reacq.append((time.perf_counter() - t0) * 1e3)
-        for tp, (u, v) in zip(tips, f.truth_tips_px, strict=True):
+        for tp, (u, v), hidden in zip(tips, f.truth_tips_px, f.truth_covered, strict=True):
+            if hidden:
+                covered_conf.append(tp.confidence)
+                continue
             e = math.hypot(tp.x - u, tp.y - v) if tp.visible else math.inf
             errs.append(e)
+            clear_low += tp.confidence < LOW_CONFIDENCE
             by_light.setdefault(k_light, []).append(e)
         predicted = f.truth_tips_px + 4.0
         for k in range(repeats):
@@ -65,7 +73,11 @@ def run(cfg: CellConfig, cables: int = 10, repeats: int = 5) -> dict:
             t2 = time.perf_counter()
             track.append((t1 - t0) * 1e3)
             latency.append((t2 - t0) * 1e3)
+        track_errs += [math.hypot(tp.x - u, tp.y - v) if tp.visible else math.inf
+                       for tp, (u, v), hidden in zip(tips, f.truth_tips_px, f.truth_covered,
+                                                     strict=True) if not hidden]
     e = np.array(errs)
+    te = np.array(track_errs)
     found = np.isfinite(e)
 
     def stats(a):
@@ -79,6 +91,14 @@ def run(cfg: CellConfig, cables: int = 10, repeats: int = 5) -> dict:
             "tip_error_px": {"rms": round(float(np.sqrt(np.mean(e[found] ** 2))), 3),
                              "max": round(float(e[found].max()), 3)},
             "found": f"{int(found.sum())}/{len(e)}",
+            "tracking_tip_error_px": {
+                "rms": round(float(np.sqrt(np.mean(te[np.isfinite(te)] ** 2))), 3),
+                "max": round(float(te[np.isfinite(te)].max()), 3),
+                "found": f"{int(np.isfinite(te).sum())}/{len(te)}"},
+            "covered_tips": {"count": len(covered_conf),
+                             "low_confidence": int(sum(c < LOW_CONFIDENCE
+                                                       for c in covered_conf))},
+            "clear_tips_low_confidence": clear_low,
             "tip_error_by_lighting": [
                 {"lighting": LIGHTS[k] or {"nominal": True},
                  "rms_px": round(float(np.sqrt(np.mean(np.array(v)[np.isfinite(v)] ** 2))), 3),
@@ -97,7 +117,13 @@ def render(res: dict) -> str:
         f"  frame → estimate     median {res['latency_ms']['median']:.2f} ms   "
         f"p99 {res['latency_ms']['p99']:.2f} ms",
         f"  tip error            rms {res['tip_error_px']['rms']:.2f} px   "
-        f"max {res['tip_error_px']['max']:.2f} px   (found {res['found']})",
+        f"max {res['tip_error_px']['max']:.2f} px   (found {res['found']}, "
+        f"{res['clear_tips_low_confidence']} with confidence < {LOW_CONFIDENCE})",
+        f"  tip error, tracking  rms {res['tracking_tip_error_px']['rms']:.2f} px   "
+        f"max {res['tracking_tip_error_px']['max']:.2f} px   "
+        f"(found {res['tracking_tip_error_px']['found']})",
+        f"  tips under another wire: {res['covered_tips']['count']}, "
+        f"{res['covered_tips']['low_confidence']} reported with confidence < {LOW_CONFIDENCE}",
         *[f"    {_light_name(r['lighting']):<34} rms {r['rms_px']:7.2f} px  max "
           f"{r['max_px']:7.2f} px  ({r['over_3px']}/{r['wires']} over 3 px)"
           for r in res["tip_error_by_lighting"]]])

@@ -44,8 +44,12 @@ from scipy.spatial import cKDTree
 
 from cellctl.vision.bayer import bin2x2, pattern_name
 from cellctl.vision.colors import ColorTable, background_bgr, normalise_lut
+from cellctl.vision.lens import LensModel
 
 CAP_CENTROID = 4.0 / (3.0 * math.pi)
+# A wire whose seen end runs into another wire may go on under it: its true end is
+# hidden, what is reported is where it disappears. Its confidence is scaled by this.
+COVERED_END_CONFIDENCE = 0.4
 
 
 @dataclass
@@ -68,8 +72,10 @@ class WireTip:
 class WireDetector:
     def __init__(self, colors: ColorTable, pixel_format: str = "BayerBG8",
                  wire_width_px: float = 20.0, window_px: int = 72,
-                 gripper_radius_px: float = 48.0, sheath_px=(250.0, 630.0)):
+                 gripper_radius_px: float = 48.0, sheath_px=(250.0, 630.0),
+                 lens: LensModel | None = None):
         self.colors = colors
+        self.lens = lens    # None: the raw image is the pinhole image
         self.raw = pixel_format.startswith("Bayer")
         self.pattern = pattern_name(pixel_format) if self.raw else None
         self.r_bin = wire_width_px / 4.0            # wire radius in binned px
@@ -90,10 +96,17 @@ class WireDetector:
 
         `predicted`: (N, 2) expected tips (NaN rows: unknown) to track in windows;
         None re-acquires everything. `gripper_px`: the gripper's image point; `held`:
-        the index of the wire in its shut jaws, if any (its tip is the grasp point)."""
+        the index of the wire in its shut jaws, if any (its tip is the grasp point).
+        With a `lens`, points given and tips returned are pinhole pixels
+        (cellctl.vision.lens); the search itself runs on the raw image."""
         t0 = time.perf_counter()
         self._check(image)
         n = len(self.colors.wires)
+        if self.lens is not None:
+            if predicted is not None:
+                predicted = self.lens.distort(predicted)
+            if gripper_px is not None:
+                gripper_px = self.lens.distort([gripper_px])[0]
         # the gripper on the binned image (pixel i at full-res 2i + 0.5)
         g = None if gripper_px is None else (np.asarray(gripper_px, float) - 0.5) / 2.0
         tips: list[WireTip | None] = [None] * n
@@ -110,6 +123,12 @@ class WireDetector:
         self.last_reacquired = todo
         tips = [WireTip(t.color, None, None, False, 0.0) if t.at_gripper and i != held else t
                 for i, t in enumerate(tips)]
+        if self.lens is not None:
+            seen = [t for t in tips if t.visible]
+            if seen:
+                for t, (x, y) in zip(seen, self.lens.undistort([(t.x, t.y) for t in seen]),
+                                     strict=True):
+                    t.x, t.y = float(x), float(y)
         t2 = time.perf_counter()
         self.timing_ms = {"track": (t1 - t0) * 1e3, "reacquire": (t2 - t1) * 1e3,
                           "total": (t2 - t0) * 1e3}
@@ -176,7 +195,7 @@ class WireDetector:
                 out[i] = WireTip(self.colors.wires[i].name, 2.0 * g[0] + 0.5,
                                  2.0 * g[1] + 0.5, True, 0.5, at_gripper=True)
                 continue
-            out[i] = self._refine_end(i, masks[i], ex, ey, back, g)
+            out[i] = self._refine_end(i, masks[i], ex, ey, back, g, others=union)
         return out
 
     CELL = 4  # binned px per cell of the coarse grid the free end is searched on
@@ -253,7 +272,8 @@ class WireDetector:
 
         return centre(last), centre(back)
 
-    def _refine_end(self, i: int, m: np.ndarray, ex: float, ey: float, back, g) -> WireTip:
+    def _refine_end(self, i: int, m: np.ndarray, ex: float, ey: float, back, g,
+                    others: np.ndarray | None = None) -> WireTip:
         """The sub-pixel tip from the binned mask around the free end found on the grid."""
         name = self.colors.wires[i].name
         r = self.r_bin
@@ -281,6 +301,8 @@ class WireDetector:
                                       self.grip_r_bin + 1.5):
             return WireTip(name, 2.0 * g[0] + 0.5, 2.0 * g[1] + 0.5, True, 0.6 * conf,
                            at_gripper=True)
+        if others is not None and _end_covered(others, m, tx, ty, ux, uy, r):
+            conf *= COVERED_END_CONFIDENCE
         return WireTip(name, 2.0 * tx + 0.5, 2.0 * ty + 0.5, True, conf)
 
     def _track(self, image, i: int, p, g) -> WireTip | None:
@@ -302,8 +324,12 @@ class WireDetector:
         lo, hi = self._bounds[i]
         gw = None if g is None else g - [c0 / 2, r0 / 2]
         m = self._clean(cv2.inRange(lab, lo, hi), gw, scale=2)
+        others = np.zeros_like(m)    # the other wires: does this one run on under them?
+        for j, (lo_j, hi_j) in enumerate(self._bounds):
+            if j != i:
+                others |= cv2.inRange(lab, lo_j, hi_j)
         return self._tip_from_mask(i, m, c0 // 2, r0 // 2, g, window=(m.shape[1], m.shape[0]),
-                                   scale=2)
+                                   scale=2, predicted=p, others=others)
 
     def _clean(self, m: np.ndarray, g, scale: int) -> np.ndarray:
         # A 3×3 median, not an opening: it drops specks and the one-pixel rings that
@@ -343,34 +369,63 @@ class WireDetector:
         self.sheath_px = np.array([4.0 * (xs[j] + x0) + 0.5, 4.0 * (ys[j] + y0) + 0.5])
 
     def _tip_from_mask(self, i: int, m: np.ndarray, ox: int, oy: int, g,
-                       window: tuple[int, int], scale: int) -> WireTip | None:
+                       window: tuple[int, int], scale: int, predicted,
+                       others: np.ndarray | None = None) -> WireTip | None:
         """Tip of wire i in a tracking window's mask m, whose pixel (0, 0) is (ox, oy)
-        on an image of `scale` full-res px per pixel; g the gripper on that image.
+        on an image of `scale` full-res px per pixel; g the gripper on that image;
+        `predicted` the full-res tip the window was placed around.
         None when the tip is not in the window (the caller re-acquires)."""
         name = self.colors.wires[i].name
-        ys, xs = np.nonzero(m)
         r = self.r_bin * 2.0 / scale
         min_px = max(3.0, 0.5 * r * r)
+        off = (scale - 1) / 2.0    # full-res position of a pixel is scale·i + off
+        ww, wh = window
+        # Only the piece of mask the predicted tip is on: a window also holds bits of
+        # other things in the colour's band (the fixture's slot edges for black).
+        n_cc, labels = cv2.connectedComponents(m, connectivity=8)
+        if n_cc <= 1:
+            return None
+        ys, xs = np.nonzero(labels)
+        px, py = (predicted[0] - off) / scale - ox, (predicted[1] - off) / scale - oy
+        d2 = (xs - px) ** 2 + (ys - py) ** 2
+        j = int(np.argmin(d2))
+        if d2[j] > (3.0 * r) ** 2:
+            return None
+        piece = labels[ys, xs] == labels[ys[j], xs[j]]
+        xs, ys = xs[piece], ys[piece]
         if len(xs) < min_px:
             return None
-        off = (scale - 1) / 2.0    # full-res position of a pixel is scale·i + off
-        ex = (self.sheath_px[0] - off) / scale - ox
-        ey = (self.sheath_px[1] - off) / scale - oy
-        # In a window around the tip the wire's own direction is known: the principal
-        # axis of its pixels, pointing away from the sheath; the extent along it.
-        mx, my = xs.mean(), ys.mean()
-        cxx, cyy = ((xs - mx) ** 2).mean(), ((ys - my) ** 2).mean()
-        cxy = ((xs - mx) * (ys - my)).mean()
+        # Where the wire comes into the window, from the sheath's side: its pixels on
+        # the window's edge. Entering along more than ~two widths of edge, it crosses
+        # the window or runs along its edge: no clear end here, re-acquire.
+        edge = (xs <= 0) | (ys <= 0) | (xs >= ww - 1) | (ys >= wh - 1)
+        if edge.any():
+            exs, eys = xs[edge], ys[edge]
+            if math.hypot(np.ptp(exs), np.ptp(eys)) > 5.0 * r:
+                return None
+            ex, ey = float(exs.mean()), float(eys.mean())
+        else:  # the whole wire end lies inside: aim from the sheath
+            ex = (self.sheath_px[0] - off) / scale - ox
+            ey = (self.sheath_px[1] - off) / scale - oy
+        # The end: the piece's pixel farthest from the entry; its direction there from
+        # the principal axis of the pixels within three radii of it (the wire near its
+        # end, not the whole bend through the window), pointing away from the entry.
+        far = int(np.argmax((xs - ex) ** 2 + (ys - ey) ** 2))
+        near = (xs - xs[far]) ** 2 + (ys - ys[far]) ** 2 <= (3.0 * r) ** 2
+        lx, ly = xs[near], ys[near]
+        mx, my = lx.mean(), ly.mean()
+        cxx, cyy = ((lx - mx) ** 2).mean(), ((ly - my) ** 2).mean()
+        cxy = ((lx - mx) * (ly - my)).mean()
         ang = 0.5 * math.atan2(2.0 * cxy, cxx - cyy)
         ux, uy = math.cos(ang), math.sin(ang)
-        if ux * (mx - ex) + uy * (my - ey) < 0:
+        if ux * (xs[far] - ex) + uy * (ys[far] - ey) < 0:
             ux, uy = -ux, -uy
-        along = (xs - mx) * ux + (ys - my) * uy
+        along = (lx - mx) * ux + (ly - my) * uy
         band = along >= float(along.max()) - r
+        xs, ys = lx, ly             # the band's pixels index these from here on
         bx, by = xs[band].mean(), ys[band].mean()
         tx = bx - CAP_CENTROID * r * ux
         ty = by - CAP_CENTROID * r * uy
-        ww, wh = window
         # the wire runs on past the window's edge: the tip is not in this window
         if min(bx, by, ww - 1 - bx, wh - 1 - by) < 1.5:
             return None
@@ -384,7 +439,25 @@ class WireDetector:
             if _touches(xs[band], ys[band], gx0, gy0, rg + 1.5):
                 gx, gy = scale * g[0] + off, scale * g[1] + off
                 return WireTip(name, gx, gy, True, 0.6 * conf, at_gripper=True)
+        if others is not None and _end_covered(others, m, tx, ty, ux, uy, r):
+            conf *= COVERED_END_CONFIDENCE
         return WireTip(name, x_full, y_full, True, conf)
+
+
+def _end_covered(others: np.ndarray, own: np.ndarray, tx: float, ty: float, ux: float,
+                 uy: float, r: float) -> bool:
+    """Another wire lies just beyond the end cap at (tx, ty) (direction u, radius r,
+    mask pixels): probes 1–6 px past the cap's front, on the axis and r/2 either side
+    (a tube's dark rim is a pixel or two wide and in no colour's band)."""
+    h, w = others.shape
+    hits = 0
+    for k in (1.0, 2.5, 4.0, 6.0):
+        fx, fy = tx + (r + k) * ux, ty + (r + k) * uy
+        for s in (-0.5 * r, 0.0, 0.5 * r):
+            x, y = round(fx - s * uy), round(fy + s * ux)
+            if 0 <= x < w and 0 <= y < h and others[y, x] and not own[y, x]:
+                hits += 1
+    return hits >= 2
 
 
 def _touches(xs, ys, gx: float, gy: float, radius: float) -> bool:
