@@ -6,8 +6,11 @@ exposure, gain, frame rate, trigger, ROI — reading each back, so a value the c
 does not take fails loudly with its name. activate(): grab on pylon's own grab
 thread with the latest-image-only strategy (one buffer: never a growing queue); each
 frame keeps the camera's timestamp (mapped to the host clock at the first frame)
-and frame id. A removed camera is noticed by pylon's configuration events and
-raised as DeviceLost from latest().
+and frame id. A lost camera is raised as DeviceLost from latest(), noticed two ways:
+pylon's device-removal event, and — because that event is known not to fire every
+time (pypylon issue #235) and a stalled GigE link sends no event at all — a watchdog:
+free-running, no frame for `stall_timeout_s` (default ten frame periods, at least
+0.5 s) is a lost camera too.
 
 pypylon is imported in configure(), not at module import: without it, only a config
 that chooses `pylon` fails, with DriverNotAvailable. Tests run it against pylon's
@@ -46,7 +49,7 @@ class PylonCamera(CameraDriver):
                  frame_rate: float | None = None, trigger: str = "off",
                  roi: dict | None = None, pfs_file: str | None = None,
                  emulation: bool = False, image_files: str | None = None,
-                 timeout_s: float = 1.0):
+                 timeout_s: float = 1.0, stall_timeout_s: float | None = None):
         super().__init__()
         self.serial = serial
         self.features = {"PixelFormat": pixel_format, "ExposureTime": exposure_us,
@@ -62,9 +65,14 @@ class PylonCamera(CameraDriver):
         self._lost = threading.Event()
         self._clock_offset: float | None = None
         self._tick_s = 1e-9
+        if stall_timeout_s is None:
+            stall_timeout_s = max(0.5, 10.0 / frame_rate) if frame_rate else 0.5
+        self.stall_timeout_s = float(stall_timeout_s)
+        self._last_arrival = 0.0
 
     # ---- lifecycle --------------------------------------------------------------
     def on_configure(self) -> None:
+        self._lost.clear()   # a camera found again is a new start
         if self.emulation:
             os.environ.setdefault("PYLON_CAMEMU", "1")
         pylon, genicam = _pylon()
@@ -106,6 +114,7 @@ class PylonCamera(CameraDriver):
         pylon, _ = _pylon()
         self._latest = None
         self._clock_offset = None
+        self._last_arrival = time.monotonic()   # the watchdog counts from the start
         self._handler = _LatestFrame(self)
         self._cam.RegisterImageEventHandler(self._handler, pylon.RegistrationMode_ReplaceAll,
                                             pylon.Cleanup_None)
@@ -127,6 +136,13 @@ class PylonCamera(CameraDriver):
             raise DeviceLost("the Basler camera was removed (cable, power?)")
         if self.state.value != "active":
             raise DriverStateError("pylon camera: latest() before activate()")
+        if self.trigger == "off":
+            quiet_s = time.monotonic() - self._last_arrival
+            if quiet_s > self.stall_timeout_s:
+                self._lost.set()
+                raise DeviceLost(f"no frame from the free-running Basler camera for "
+                                 f"{quiet_s:.2f} s (limit {self.stall_timeout_s:.2f} s): "
+                                 f"link or camera lost")
         return self._latest
 
     def wait_frame(self, after_id: int = 0, timeout_s: float | None = None) -> Frame:
@@ -218,6 +234,7 @@ class PylonCamera(CameraDriver):
         if not res.GrabSucceeded():
             return
         host = time.monotonic()
+        self._last_arrival = host
         ts = res.TimeStamp
         if ts:
             t_cam = ts * self._tick_s

@@ -5,9 +5,10 @@ lazy BACKENDS table is the model)."""
 from __future__ import annotations
 
 import importlib
+import inspect
 from importlib.metadata import entry_points
 
-from drivers.errors import DriverNotAvailable
+from drivers.errors import DriverConfigError, DriverNotAvailable
 
 GROUPS = {"camera": "cellctl.drivers.camera"}
 # The same table as pyproject.toml's entry points, for a source tree not installed.
@@ -37,4 +38,13 @@ def driver_class(kind: str, name: str):
 
 
 def make(kind: str, name: str, **options):
-    return driver_class(kind, name)(**options)
+    """A driver from its config options; an option it does not take is named."""
+    cls = driver_class(kind, name)
+    params = inspect.signature(cls.__init__).parameters
+    if not any(p.kind is p.VAR_KEYWORD for p in params.values()):
+        unknown = sorted(set(options) - set(params) - {"self"})
+        if unknown:
+            known = ", ".join(n for n in params if n != "self")
+            raise DriverConfigError(f"{kind} driver {name!r} has no option "
+                                    f"{', '.join(unknown)} (options: {known})")
+    return cls(**options)

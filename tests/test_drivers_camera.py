@@ -18,6 +18,9 @@ def test_registry_is_lazy_and_names_what_it_knows():
     assert {"pylon", "file", "sim"} <= set(registry.available("camera"))
     with pytest.raises(DriverNotAvailable, match=r"known: file, pylon, sim"):
         registry.driver_class("camera", "gige-magic")
+    with pytest.raises(DriverConfigError, match=r"camera driver 'file' has no option "
+                                                r"exposure_ms \(options: path, fps"):
+        registry.make("camera", "file", path="x", exposure_ms=3)
 
 
 def test_missing_pypylon_fails_only_when_pylon_is_chosen(root):
@@ -103,6 +106,27 @@ EMU = textwrap.dedent("""
     time.sleep(0.3)
     out["after_trigger"] = [f3.id, cam3.latest().id]
     cam3.cleanup()
+    # a stalled camera: the emulator cannot be unplugged, so grabbing is stopped behind
+    # the driver's back (what a dead GigE link looks like from here: no more frames)
+    from drivers.errors import DeviceLost
+    cam4 = PylonCamera(pixel_format="Mono8", frame_rate=60.0, emulation=True,
+                       stall_timeout_s=0.3)
+    cam4.configure(); cam4.activate()
+    cam4.wait_frame(0, 5.0)
+    out["stall_before"] = cam4.latest() is not None
+    cam4._cam.StopGrabbing()
+    time.sleep(0.5)
+    try:
+        cam4.latest()
+        out["stall"] = "no error"
+    except DeviceLost as e:
+        out["stall"] = str(e)
+    try:
+        cam4.latest()
+        out["stall_again"] = "no error"
+    except DeviceLost:
+        out["stall_again"] = "DeviceLost"
+    cam4.cleanup()
     for kw, exc in ((dict(serial="nope"), DeviceNotFound),
                     (dict(pixel_format="RGB99"), DriverConfigError),
                     (dict(trigger="sometimes"), DriverConfigError)):
@@ -150,6 +174,13 @@ def test_pylon_software_trigger(emulator_run):
     assert out["before_trigger"] is False
     first, later = out["after_trigger"]
     assert first == later          # one trigger, one frame
+
+
+def test_pylon_stalled_camera_is_reported_lost(emulator_run):
+    out, _, _ = emulator_run
+    assert out["stall_before"] is True
+    assert out["stall"].startswith("no frame from the free-running Basler camera")
+    assert out["stall_again"] == "DeviceLost"      # stays lost until reconfigured
 
 
 def test_pylon_errors_are_typed_and_named(emulator_run):
