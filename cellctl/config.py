@@ -175,6 +175,9 @@ class VisionConfig(_Strict):
     gripper_radius_px: PositiveFloat = 44.0   # the gripper's silhouette seen from above
     window_px: Annotated[int, Field(ge=16, le=512)] = 72
     sheath_px: Vec2 = [250.0, 630.0]    # first guess of where the wires leave the sheath
+    # a tip reported with less confidence (e.g. its end runs on under another wire) is
+    # not given to the estimator, which holds where the wire was last seen
+    min_confidence: Annotated[float, Field(ge=0.0, le=1.0)] = 0.35
 
 
 class LoopConfig(_Strict):

@@ -12,7 +12,6 @@ ends unseated without a fault.
 from __future__ import annotations
 
 import json
-import math
 import sys
 import time
 from dataclasses import dataclass, field
@@ -153,7 +152,7 @@ def _pipeline_measure(cfg: CellConfig, recipe, layout, world, ctrl, est, seed: i
     tracking around the estimator's prediction, with the gripper masked where the
     encoders put it."""
     from cellctl.vision.colors import ColorTable
-    from cellctl.vision.pipeline import WireDetector
+    from cellctl.vision.pipeline import WireDetector, measurements
     from sim_backend.render import CameraRenderer
 
     renderer = CameraRenderer(cfg, recipe, layout, seed=seed)
@@ -169,7 +168,7 @@ def _pipeline_measure(cfg: CellConfig, recipe, layout, world, ctrl, est, seed: i
         held = ctrl.seq.held if world.gripper_closed else None
         tips = detector.detect(frame.image, predicted=predicted, gripper_px=ctrl.out._x,
                                held=held)
-        return [(tp.x, tp.y) if tp.visible else (math.nan, math.nan) for tp in tips]
+        return measurements(tips, cfg.vision.min_confidence)
 
     return measure
 

@@ -49,7 +49,7 @@ from cellctl.vision.lens import LensModel
 CAP_CENTROID = 4.0 / (3.0 * math.pi)
 # A wire whose seen end runs into another wire may go on under it: its true end is
 # hidden, what is reported is where it disappears. Its confidence is scaled by this.
-COVERED_END_CONFIDENCE = 0.4
+COVERED_END_CONFIDENCE = 0.3
 
 
 @dataclass
@@ -283,16 +283,25 @@ class WireDetector:
         ys, xs = np.nonzero(sub)
         if len(xs) < max(3.0, 0.5 * r * r):
             return WireTip(name, None, None, False, 0.0)
-        bx0, by0 = back[0] - x0, back[1] - y0
-        # the wire's direction at its end, from the path; its extent along it
+        # The wire's direction at its end: the principal axis of its pixels within three
+        # radii of the end cell, turned to point along the path. (The path's own last
+        # steps may be a jump across a gap, in any direction.)
         ux, uy = ex - back[0], ey - back[1]
         nu = math.hypot(ux, uy) or 1.0
         ux, uy = ux / nu, uy / nu
-        along = (xs - bx0) * ux + (ys - by0) * uy
-        ahead = along > 0
-        if not ahead.any():
-            return WireTip(name, None, None, False, 0.0)
-        band = ahead & (along >= float(along[ahead].max()) - r)
+        near = (xs - (ex - x0)) ** 2 + (ys - (ey - y0)) ** 2 <= (3.0 * r) ** 2
+        if near.sum() >= max(3.0, 0.5 * r * r):
+            xs, ys = xs[near], ys[near]
+            mx, my = xs.mean(), ys.mean()
+            cxx, cyy = ((xs - mx) ** 2).mean(), ((ys - my) ** 2).mean()
+            cxy = ((xs - mx) * (ys - my)).mean()
+            ang = 0.5 * math.atan2(2.0 * cxy, cxx - cyy)
+            ax, ay = math.cos(ang), math.sin(ang)
+            ux, uy = (ax, ay) if ax * ux + ay * uy >= 0 else (-ax, -ay)
+        else:
+            mx, my = back[0] - x0, back[1] - y0
+        along = (xs - mx) * ux + (ys - my) * uy
+        band = along >= float(along.max()) - r
         cx, cy = xs[band].mean(), ys[band].mean()
         tx = cx - CAP_CENTROID * r * ux + x0
         ty = cy - CAP_CENTROID * r * uy + y0
@@ -444,14 +453,22 @@ class WireDetector:
         return WireTip(name, x_full, y_full, True, conf)
 
 
+def measurements(tips: list[WireTip], min_confidence: float = 0.0) -> list[tuple[float, float]]:
+    """The tips as the estimator takes them: (x, y), or NaNs for a wire not seen or
+    seen with less than `min_confidence` (config vision.min_confidence)."""
+    return [(t.x, t.y) if t.visible and t.confidence >= min_confidence
+            else (math.nan, math.nan) for t in tips]
+
+
 def _end_covered(others: np.ndarray, own: np.ndarray, tx: float, ty: float, ux: float,
                  uy: float, r: float) -> bool:
     """Another wire lies just beyond the end cap at (tx, ty) (direction u, radius r,
-    mask pixels): probes 1–6 px past the cap's front, on the axis and r/2 either side
-    (a tube's dark rim is a pixel or two wide and in no colour's band)."""
+    mask pixels): probes 1–10 px past the cap's front, on the axis and r/2 either side.
+    A covering tube shows few pixels in its own colour's band near its edge — a dark
+    rim, then its shading, then a highlight — so the probes reach across it."""
     h, w = others.shape
     hits = 0
-    for k in (1.0, 2.5, 4.0, 6.0):
+    for k in (1.0, 2.5, 4.0, 6.0, 8.0, 10.0):
         fx, fy = tx + (r + k) * ux, ty + (r + k) * uy
         for s in (-0.5 * r, 0.0, 0.5 * r):
             x, y = round(fx - s * uy), round(fy + s * ux)
