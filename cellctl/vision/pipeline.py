@@ -310,7 +310,8 @@ class WireDetector:
                                       self.grip_r_bin + 1.5):
             return WireTip(name, 2.0 * g[0] + 0.5, 2.0 * g[1] + 0.5, True, 0.6 * conf,
                            at_gripper=True)
-        if others is not None and _end_covered(others, m, tx, ty, ux, uy, r):
+        if others is not None and (_end_covered(others, m, tx, ty, ux, uy, r)
+                                   or _end_flanked(others, m, xs[band] + x0, ys[band] + y0, r)):
             conf *= COVERED_END_CONFIDENCE
         return WireTip(name, 2.0 * tx + 0.5, 2.0 * ty + 0.5, True, conf)
 
@@ -448,7 +449,8 @@ class WireDetector:
             if _touches(xs[band], ys[band], gx0, gy0, rg + 1.5):
                 gx, gy = scale * g[0] + off, scale * g[1] + off
                 return WireTip(name, gx, gy, True, 0.6 * conf, at_gripper=True)
-        if others is not None and _end_covered(others, m, tx, ty, ux, uy, r):
+        if others is not None and (_end_covered(others, m, tx, ty, ux, uy, r)
+                                   or _end_flanked(others, m, xs[band], ys[band], r)):
             conf *= COVERED_END_CONFIDENCE
         return WireTip(name, x_full, y_full, True, conf)
 
@@ -475,6 +477,23 @@ def _end_covered(others: np.ndarray, own: np.ndarray, tx: float, ty: float, ux: 
             if 0 <= x < w and 0 <= y < h and others[y, x] and not own[y, x]:
                 hits += 1
     return hits >= 2
+
+
+def _end_flanked(others: np.ndarray, own: np.ndarray, bxs, bys, r: float) -> bool:
+    """Another wire touches the end cap's pixels (bxs, bys) along a wire radius or more
+    of its outline: an end cut at a slant by a wire lying over it, which probes
+    straight ahead miss."""
+    if len(bxs) == 0:
+        return False
+    h, w = others.shape
+    pad = 3
+    x0, y0 = max(0, int(bxs.min()) - pad), max(0, int(bys.min()) - pad)
+    x1, y1 = min(w, int(bxs.max()) + pad + 1), min(h, int(bys.max()) + pad + 1)
+    oy, ox = np.nonzero((others[y0:y1, x0:x1] > 0) & (own[y0:y1, x0:x1] == 0))
+    if len(ox) < r:
+        return False
+    d2 = (ox[:, None] + x0 - bxs[None, :]) ** 2 + (oy[:, None] + y0 - bys[None, :]) ** 2
+    return int((d2.min(axis=1) <= pad * pad).sum()) >= r
 
 
 def _touches(xs, ys, gx: float, gy: float, radius: float) -> bool:
