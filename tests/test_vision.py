@@ -15,7 +15,8 @@ from sim_backend.world import SimWorld
 
 LIGHTS = [Lighting(), Lighting(gain=0.7), Lighting(gain=1.3),
           Lighting(white_balance=(1.2, 1.0, 0.85)),
-          Lighting(white_balance=(0.85, 1.0, 1.2), gain=1.15)]
+          Lighting(white_balance=(0.85, 1.0, 1.2), gain=1.15),
+          Lighting(noise_dn=3.0, blur_px=1.2)]    # more sensor noise, a softer lens
 
 
 def test_genicam_bayer_names_against_a_known_frame():
@@ -60,18 +61,22 @@ def frames(cfg):
 
 def test_every_colour_found_and_tips_accurate_over_lighting(cfg, frames):
     recipe, fs = frames
-    errs = []
+    errs = {"re-acquire": [], "tracking": []}
     for f in fs:
         det = WireDetector(ColorTable.from_recipe(recipe), "BayerBG8",
                            sheath_px=cfg.sim.sheath_exit_px)
-        tips = det.detect(f.image)
-        assert [t.color for t in tips] == recipe.colors
-        assert all(t.visible for t in tips)          # colour identity: every wire found
-        errs += [math.hypot(t.x - u, t.y - v) for t, (u, v) in zip(tips, f.truth_tips_px,
-                                                                     strict=True)]
-    errs = np.array(errs)
-    # measured 1.07 px RMS, 3.4 px worst (README); the test guards against regressions
-    assert np.sqrt(np.mean(errs ** 2)) < 1.5 and errs.max() < 4.5
+        full = det.detect(f.image)
+        tracked = det.detect(f.image, predicted=f.truth_tips_px + 4.0)
+        for mode, tips in (("re-acquire", full), ("tracking", tracked)):
+            assert [t.color for t in tips] == recipe.colors
+            assert all(t.visible for t in tips), mode   # colour identity: every wire found
+            errs[mode] += [math.hypot(t.x - u, t.y - v) for t, (u, v), hidden in
+                           zip(tips, f.truth_tips_px, f.truth_covered, strict=True)
+                           if not hidden]
+    # the issue's targets: ≤ 1 px RMS, ≤ 3 px worst (measured ~0.7 and ~1.7, README)
+    for mode, e in errs.items():
+        e = np.array(e)
+        assert np.sqrt(np.mean(e ** 2)) <= 1.0 and e.max() <= 3.0, (mode, e.max())
 
 
 def test_tracking_windows_give_the_same_tips(cfg, frames):
@@ -97,6 +102,25 @@ def test_a_hidden_wire_is_not_visible_rather_than_guessed(cfg):
                         sheath_px=cfg.sim.sheath_exit_px).detect(f.image)
     assert not tips[2].visible and tips[2].x is None and tips[2].confidence == 0.0
     assert all(t.visible for i, t in enumerate(tips) if i != 2)
+
+
+def test_an_end_running_under_another_wire_has_a_low_confidence(cfg):
+    """Random cable 37: red's end lies under the black wire. What is seen is where red
+    disappears, some pixels short of its end: reported, but below min_confidence, so
+    the estimator does not take it; the uncovered tips keep a high confidence."""
+    from scenes import scene
+
+    from cellctl.vision.pipeline import measurements
+
+    recipe, _world, _r, f = scene(cfg, 37, render_seed=3700)
+    assert list(f.truth_covered) == [True, False, False, False]
+    det = WireDetector(ColorTable.from_recipe(recipe), "BayerBG8",
+                       sheath_px=cfg.sim.sheath_exit_px)
+    for tips in (det.detect(f.image), det.detect(f.image, predicted=f.truth_tips_px + 4.0)):
+        assert tips[0].visible and tips[0].confidence < cfg.vision.min_confidence
+        assert all(t.confidence > 0.6 for t in tips[1:])
+        m = measurements(tips, cfg.vision.min_confidence)
+        assert np.isnan(m[0]).all() and np.isfinite(m[1:]).all()
 
 
 def test_a_wire_under_the_gripper_is_reported_at_the_grasp_point(cfg):
