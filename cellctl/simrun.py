@@ -168,7 +168,9 @@ def _pipeline_measure(cfg: CellConfig, recipe, layout, world, ctrl, est, seed: i
         held = ctrl.seq.held if world.gripper_closed else None
         tips = detector.detect(frame.image, predicted=predicted, gripper_px=ctrl.out._x,
                                held=held)
-        return measurements(tips, cfg.vision.min_confidence)
+        # unsure sightings only for a wire never yet seen well
+        strict = [s or k for s, k in zip(ctrl.seq.seated, ctrl.wires_known, strict=True)]
+        return measurements(tips, cfg.vision.min_confidence, strict=strict)
 
     return measure
 

@@ -121,6 +121,9 @@ def test_an_end_running_under_another_wire_has_a_low_confidence(cfg):
         assert all(t.confidence > 0.6 for t in tips[1:])
         m = measurements(tips, cfg.vision.min_confidence)
         assert np.isnan(m[0]).all() and np.isfinite(m[1:]).all()
+        # not yet seated, the seen part is a place to grasp red: kept
+        m = measurements(tips, cfg.vision.min_confidence, strict=[False] * 4)
+        assert np.isfinite(m).all()
 
 
 def test_a_wire_under_the_gripper_is_reported_at_the_grasp_point(cfg):

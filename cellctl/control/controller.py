@@ -134,12 +134,20 @@ class TwoLevelController:
         seq = self.seq
         return seq.held if seq.phase in (Phase.MANIPULATE, Phase.RELEASE) else None
 
+    @property
+    def wires_known(self) -> list[bool]:
+        """Per wire: seen at least once since reset() (its last position holds)."""
+        return list(self._known)
+
     def reset(self) -> None:
         """Start a new cable: forget wires, release, clear a latched fault."""
         n = self.n_wires
         self._wire_pos = [list(self._home) for _ in range(n)]
         self._wire_vel = [[0.0, 0.0] for _ in range(n)]
         self._known = [False] * n
+        self._seen = [False] * n     # a position given this step (not NaN)
+        self._seen_version = 0       # bumped when any of those changes
+        self._gk_seen = -1
         self._t_prev: float | None = None
         self._xdo_prev = [0.0, 0.0]
         self._xddo = [0.0, 0.0]
@@ -214,8 +222,10 @@ class TwoLevelController:
             self._block_tick = 0
             self._block_target = tgt
             self._update_blocked(tgt, held)
-        if seq.switches != self._gk_switches or self._block_version != self._gk_blocks:
+        if (seq.switches != self._gk_switches or self._block_version != self._gk_blocks
+                or self._seen_version != self._gk_seen):
             self._gk_switches, self._gk_blocks = seq.switches, self._block_version
+            self._gk_seen = self._seen_version
             self._compose_gates()
         evaluate(st, u, v, ud, vd, self._wire_pos, self._wire_vel, targets, self._home,
                  seq.grip_ok, self._a_gate, self._dI, self._kI, self._dII, self._kII,
@@ -304,10 +314,17 @@ class TwoLevelController:
         return out
 
     def _compose_gates(self) -> None:
-        """One a-gate per wire from the sequencer's hold/defer and the blocked marks."""
-        seq, g = self.seq, self._a_gate
+        """One a-gate per wire from the sequencer's hold/defer and the blocked marks.
+
+        A seated wire not seen this step is taken to be in its groove (SKIP): its last
+        sighting may have been a misreading near other wires or the gripper, and one
+        that stopped halfway into eq. (7)'s band would hold x_o between that wire and
+        home for ever. When it is seen out of its groove again, eq. (7) acts on it."""
+        seq, g, seen = self.seq, self._a_gate, self._seen
         for i in range(self.n_wires):
-            g[i] = HOLD if seq.hold[i] else (SKIP if self._blocked[i] or seq.defer[i] else FREE)
+            g[i] = HOLD if seq.hold[i] else (
+                SKIP if self._blocked[i] or seq.defer[i] or (seq.seated[i] and not seen[i])
+                else FREE)
 
     def _update_blocked(self, target: int | None, held: int | None) -> None:
         """Mark the target's groove blocked when another wire lies in it (and clear
@@ -355,7 +372,7 @@ class TwoLevelController:
         rows = wires_px.tolist() if type(wires_px) is np.ndarray else wires_px
         if len(rows) != self.n_wires:
             raise ValueError(f"wires_px has {len(rows)} rows, the recipe {self.n_wires} wires")
-        known = self._known
+        known, seen = self._known, self._seen
         pos_all, vel_all = self._wire_pos, self._wire_vel
         if dt != self._vel_dt:
             self._vel_dt, self._vel_k = dt, dt / (self._tau_vel + dt)
@@ -366,7 +383,10 @@ class TwoLevelController:
                 px, py = rows[i]
                 vel = vel_all[i]
                 c = px + py
-                if c - c != 0.0:          # not seen this frame: its velocity decays
+                if (c - c == 0.0) is not seen[i]:
+                    seen[i] = not seen[i]
+                    self._seen_version += 1
+                if not seen[i]:           # not seen this frame: its velocity decays
                     vel[0] -= k * vel[0]
                     vel[1] -= k * vel[1]
                     continue
@@ -383,7 +403,10 @@ class TwoLevelController:
             px, py = rows[i]
             vel = vel_all[i]
             c = px + py
-            if c - c != 0.0:
+            if (c - c == 0.0) is not seen[i]:
+                seen[i] = not seen[i]
+                self._seen_version += 1
+            if not seen[i]:
                 vel[0] -= k * vel[0]
                 vel[1] -= k * vel[1]
                 continue

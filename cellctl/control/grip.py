@@ -124,6 +124,7 @@ class GripSequencer:
                     # A wire first seen inside its groove region counts as already aligned.
                     self.seen[i] = True
                     self.seated[i] = st.raw_a[i] < 0.5
+                    self.switches += 1      # the a-gates depend on what is seated
             self.all_seen = all(self.seen)
         # Escapes need a_j above ½ for escape_window_s (30 ms): a look every 4 steps
         # is as good, and the scan over every seated wire is the sequencer's costliest part.

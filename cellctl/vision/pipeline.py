@@ -455,11 +455,21 @@ class WireDetector:
         return WireTip(name, x_full, y_full, True, conf)
 
 
-def measurements(tips: list[WireTip], min_confidence: float = 0.0) -> list[tuple[float, float]]:
-    """The tips as the estimator takes them: (x, y), or NaNs for a wire not seen or
-    seen with less than `min_confidence` (config vision.min_confidence)."""
-    return [(t.x, t.y) if t.visible and t.confidence >= min_confidence
-            else (math.nan, math.nan) for t in tips]
+def measurements(tips: list[WireTip], min_confidence: float = 0.0,
+                 strict=None) -> list[tuple[float, float]]:
+    """The tips as the estimator takes them: (x, y), or NaNs for a wire not seen.
+
+    A tip below `min_confidence` (config vision.min_confidence: typically an end that
+    runs on under another wire) is dropped for the wires flagged in `strict` and kept
+    for the others. The caller flags the seated wires, which such a sighting would call
+    out of their grooves, and the wires seen before, which it would pull away from
+    where they were seen well; a wire never yet seen keeps it: where it is seen is a
+    place to grasp it. strict=None: dropped for every wire."""
+    out = []
+    for i, t in enumerate(tips):
+        unsure = t.confidence < min_confidence and (strict is None or strict[i])
+        out.append((t.x, t.y) if t.visible and not unsure else (math.nan, math.nan))
+    return out
 
 
 def _end_covered(others: np.ndarray, own: np.ndarray, tx: float, ty: float, ux: float,
