@@ -383,13 +383,16 @@ class TwoLevelController:
                 px, py = rows[i]
                 vel = vel_all[i]
                 c = px + py
-                if (c - c == 0.0) is not seen[i]:
-                    seen[i] = not seen[i]
-                    self._seen_version += 1
-                if not seen[i]:           # not seen this frame: its velocity decays
+                if c - c != 0.0:          # not seen this frame: its velocity decays
+                    if seen[i]:
+                        seen[i] = False
+                        self._seen_version += 1
                     vel[0] -= k * vel[0]
                     vel[1] -= k * vel[1]
                     continue
+                if not seen[i]:
+                    seen[i] = True
+                    self._seen_version += 1
                 vx, vy = vels[i]
                 c = vx + vy
                 if c - c == 0.0:
@@ -403,13 +406,16 @@ class TwoLevelController:
             px, py = rows[i]
             vel = vel_all[i]
             c = px + py
-            if (c - c == 0.0) is not seen[i]:
-                seen[i] = not seen[i]
-                self._seen_version += 1
-            if not seen[i]:
+            if c - c != 0.0:
+                if seen[i]:
+                    seen[i] = False
+                    self._seen_version += 1
                 vel[0] -= k * vel[0]
                 vel[1] -= k * vel[1]
                 continue
+            if not seen[i]:
+                seen[i] = True
+                self._seen_version += 1
             pos = pos_all[i]
             if known[i]:
                 vel[0] += k * ((px - pos[0]) * idt - vel[0])
