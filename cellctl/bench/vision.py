@@ -42,7 +42,7 @@ def _frames(cfg: CellConfig, n_cables: int):
 
 
 def run(cfg: CellConfig, cables: int = 10, repeats: int = 5) -> dict:
-    track, reacq, latency, errs, track_errs = [], [], [], [], []
+    track, reacq, latency, errs, track_errs, sure_errs = [], [], [], [], [], []
     covered_conf, clear_low = [], 0
     by_light: dict[int, list] = {}
     for recipe, f, k_light in _frames(cfg, cables):
@@ -62,6 +62,8 @@ def run(cfg: CellConfig, cables: int = 10, repeats: int = 5) -> dict:
             e = math.hypot(tp.x - u, tp.y - v) if tp.visible else math.inf
             errs.append(e)
             clear_low += tp.confidence < LOW_CONFIDENCE
+            if tp.confidence >= cfg.vision.min_confidence:
+                sure_errs.append(e)
             by_light.setdefault(k_light, []).append(e)
         predicted = f.truth_tips_px + 4.0
         for k in range(repeats):
@@ -99,6 +101,12 @@ def run(cfg: CellConfig, cables: int = 10, repeats: int = 5) -> dict:
                              "low_confidence": int(sum(c < LOW_CONFIDENCE
                                                        for c in covered_conf))},
             "clear_tips_low_confidence": clear_low,
+            # what the estimator is given (vision.min_confidence and above)
+            "confident_tip_error_px": {
+                "rms": round(float(np.sqrt(np.mean(np.square(sure_errs)))), 3),
+                "max": round(float(np.max(sure_errs)), 3),
+                "over_3px": int(np.sum(np.array(sure_errs) > 3.0)),
+                "tips": len(sure_errs)},
             "tip_error_by_lighting": [
                 {"lighting": LIGHTS[k] or {"nominal": True},
                  "rms_px": round(float(np.sqrt(np.mean(np.array(v)[np.isfinite(v)] ** 2))), 3),
@@ -119,6 +127,10 @@ def render(res: dict) -> str:
         f"  tip error            rms {res['tip_error_px']['rms']:.2f} px   "
         f"max {res['tip_error_px']['max']:.2f} px   (found {res['found']}, "
         f"{res['clear_tips_low_confidence']} with confidence < {LOW_CONFIDENCE})",
+        f"  confident tips       rms {res['confident_tip_error_px']['rms']:.2f} px   "
+        f"max {res['confident_tip_error_px']['max']:.2f} px   "
+        f"({res['confident_tip_error_px']['over_3px']}/{res['confident_tip_error_px']['tips']}"
+        f" over 3 px)",
         f"  tip error, tracking  rms {res['tracking_tip_error_px']['rms']:.2f} px   "
         f"max {res['tracking_tip_error_px']['max']:.2f} px   "
         f"(found {res['tracking_tip_error_px']['found']})",

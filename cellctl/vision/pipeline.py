@@ -156,8 +156,8 @@ class WireDetector:
                           interpolation=cv2.INTER_AREA)
 
     def _lab(self, bgr: np.ndarray) -> np.ndarray:
-        norm = cv2.merge([cv2.LUT(np.ascontiguousarray(bgr[..., c]), self._luts[c])
-                          for c in range(3)])
+        # one 3-channel table lookup: no split into channels and merge back
+        norm = cv2.LUT(bgr, self._luts)
         return cv2.cvtColor(norm, cv2.COLOR_BGR2Lab)
 
     def lab_image(self, image: np.ndarray) -> np.ndarray:
@@ -165,14 +165,14 @@ class WireDetector:
         what colours are taught from (cellctl.vision.colors.ColorTable.teach)."""
         self._check(image)
         bgr = self._binned(image)
-        self._luts = normalise_lut(background_bgr(bgr))
+        self._luts = _lut3(normalise_lut(background_bgr(bgr)))
         return self._lab(bgr)
 
     def _reacquire(self, image, todo: list[int], g) -> dict[int, WireTip]:
         """The whole frame, binned 2×2: all wires' masks, the sheath, then the tips."""
         bgr = self._binned(image)
         self._table = background_bgr(bgr)
-        self._luts = normalise_lut(self._table)
+        self._luts = _lut3(normalise_lut(self._table))
         lab = self._lab(bgr)
         masks = {}
         union = np.zeros(lab.shape[:2], np.uint8)
@@ -504,6 +504,11 @@ def _end_flanked(others: np.ndarray, own: np.ndarray, bxs, bys, r: float) -> boo
         return False
     d2 = (ox[:, None] + x0 - bxs[None, :]) ** 2 + (oy[:, None] + y0 - bys[None, :]) ** 2
     return int((d2.min(axis=1) <= pad * pad).sum()) >= r
+
+
+def _lut3(luts: list[np.ndarray]) -> np.ndarray:
+    """Three per-channel tables as the (1, 256, 3) table cv2.LUT applies per channel."""
+    return np.ascontiguousarray(np.stack(luts, axis=-1).reshape(1, 256, 3))
 
 
 def _touches(xs, ys, gx: float, gy: float, radius: float) -> bool:
