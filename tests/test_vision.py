@@ -91,6 +91,23 @@ def test_tracking_windows_give_the_same_tips(cfg, frames):
         assert math.hypot(a.x - b.x, a.y - b.y) < 1.0
 
 
+def test_a_tip_at_the_image_edge_is_tracked_in_its_clipped_window(cfg):
+    """Random cable 33: Black's tip lies 9 px from the bottom of the picture. Its
+    window is cut by the image's edge, which is not where the wire enters the window:
+    no whole-frame re-acquire (~8 ms) for it."""
+    from scenes import scene
+
+    recipe, _world, _r, f = scene(cfg, 33, render_seed=3300)
+    assert f.truth_tips_px[3][1] > 1024 - 12
+    det = WireDetector(ColorTable.from_recipe(recipe), "BayerBG8",
+                       sheath_px=cfg.sim.sheath_exit_px)
+    det.detect(f.image)
+    tips = det.detect(f.image, predicted=f.truth_tips_px + 4.0)
+    assert det.last_reacquired == []
+    u, v = f.truth_tips_px[3]
+    assert math.hypot(tips[3].x - u, tips[3].y - v) < 1.5
+
+
 def test_a_hidden_wire_is_not_visible_rather_than_guessed(cfg):
     recipe = cfg.load_recipe()
     layout = build("random", cfg, recipe, 2).layout

@@ -338,8 +338,11 @@ class WireDetector:
         for j, (lo_j, hi_j) in enumerate(self._bounds):
             if j != i:
                 others |= cv2.inRange(lab, lo_j, hi_j)
+        # the window's sides that are the image's own edges: a wire meets those where it
+        # leaves the picture, not where it enters the window
+        open_sides = (c0 > 0, r0 > 0, c1 < w_img, r1 < h_img)   # left, top, right, bottom
         return self._tip_from_mask(i, m, c0 // 2, r0 // 2, g, window=(m.shape[1], m.shape[0]),
-                                   scale=2, predicted=p, others=others)
+                                   scale=2, predicted=p, others=others, open_sides=open_sides)
 
     def _clean(self, m: np.ndarray, g, scale: int) -> np.ndarray:
         # A 3×3 median, not an opening: it drops specks and the one-pixel rings that
@@ -380,7 +383,8 @@ class WireDetector:
 
     def _tip_from_mask(self, i: int, m: np.ndarray, ox: int, oy: int, g,
                        window: tuple[int, int], scale: int, predicted,
-                       others: np.ndarray | None = None) -> WireTip | None:
+                       others: np.ndarray | None = None,
+                       open_sides=(True, True, True, True)) -> WireTip | None:
         """Tip of wire i in a tracking window's mask m, whose pixel (0, 0) is (ox, oy)
         on an image of `scale` full-res px per pixel; g the gripper on that image;
         `predicted` the full-res tip the window was placed around.
@@ -408,7 +412,9 @@ class WireDetector:
         # Where the wire comes into the window, from the sheath's side: its pixels on
         # the window's edge. Entering along more than ~two widths of edge, it crosses
         # the window or runs along its edge: no clear end here, re-acquire.
-        edge = (xs <= 0) | (ys <= 0) | (xs >= ww - 1) | (ys >= wh - 1)
+        left, top, right, bottom = open_sides
+        edge = (((xs <= 0) & left) | ((ys <= 0) & top) | ((xs >= ww - 1) & right)
+                | ((ys >= wh - 1) & bottom))
         if edge.any():
             exs, eys = xs[edge], ys[edge]
             if math.hypot(np.ptp(exs), np.ptp(eys)) > 5.0 * r:
@@ -437,7 +443,9 @@ class WireDetector:
         tx = bx - CAP_CENTROID * r * ux
         ty = by - CAP_CENTROID * r * uy
         # the wire runs on past the window's edge: the tip is not in this window
-        if min(bx, by, ww - 1 - bx, wh - 1 - by) < 1.5:
+        gaps = [d for d, side in ((bx, left), (by, top), (ww - 1 - bx, right),
+                                  (wh - 1 - by, bottom)) if side]
+        if gaps and min(gaps) < 1.5:
             return None
         conf = min(1.0, int(band.sum()) / (0.5 * math.pi * r * r))
         x_full, y_full = scale * (tx + ox) + off, scale * (ty + oy) + off
