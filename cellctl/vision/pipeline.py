@@ -5,29 +5,22 @@ For each frame: (1) 2×2-bin the Bayer cells of the region needed (no demosaicin
 each wire by its taught colour; (4) find the tip: the end of the wire's centre line
 farthest from where the wires leave the sheath.
 
-The free end is found along the wire, not by straight-line distance (a wire that
-bends back has points farther from the sheath than its end): the mask is pooled
-onto a coarse grid (4 binned px a cell) whose cells form a graph — neighbours joined
-at their distance, cells across a gap (a stretch hidden under another wire) at three
-times theirs — and the cell farthest from the sheath exit along it (scipy's
-Dijkstra) is the free end; the path's cell a few steps before it gives the wire's
-direction there.
-
-Tip from a mask. Seen from that point back along the wire, the mask pixels within
-one wire radius r of the farthest extent form the round cut end, a half-disk whose
-centroid lies 4r/(3π) beyond the centre line's end T; so T = centroid − 0.424·r·u,
-u the wire's direction at its end. Moments of that band give sub-pixel precision.
+The free end is found along the wire (a graph over a coarse grid of its mask, from
+the sheath exit) and the tip at its round cap: cellctl.vision.wire_end.
 
 Tracking. With predicted tips (the estimator's), only a window around each tip is
-binned and segmented; a wire not found there (or running off the window's outer
-edge) is re-acquired on the whole binned frame, which also re-locates the sheath.
+binned and segmented; in it only the piece of mask the predicted tip lies on counts,
+and its end is the pixel farthest from where it enters the window. A wire not found
+there (crossing the window, or running off its edge) is re-acquired on the whole
+binned frame, which also re-locates the sheath.
 
 The gripper. Its image position at the frame's exposure is known from the robot;
 a disk around it is masked out. A wire whose far end disappears under that disk is
 reported at the grasp point (the tool point), with lower confidence, when it is the
 wire the jaws hold; any other wire (or any wire under open jaws) is occluded there:
-not visible, and the estimator holds where it was last seen. A wire not seen is
-reported not visible, never guessed.
+not visible, and the estimator holds where it was last seen. An end that runs into
+another wire is reported with a low confidence (cellctl.vision.occlusion). A wire
+not seen is reported not visible, never guessed.
 """
 
 from __future__ import annotations
@@ -38,18 +31,12 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import dijkstra
-from scipy.spatial import cKDTree
 
 from cellctl.vision.bayer import bin2x2, pattern_name
 from cellctl.vision.colors import ColorTable, background_bgr, normalise_lut
 from cellctl.vision.lens import LensModel
-
-CAP_CENTROID = 4.0 / (3.0 * math.pi)
-# A wire whose seen end runs into another wire may go on under it: its true end is
-# hidden, what is reported is where it disappears. Its confidence is scaled by this.
-COVERED_END_CONFIDENCE = 0.3
+from cellctl.vision.occlusion import COVERED_END_CONFIDENCE, touches, under_another_wire
+from cellctl.vision.wire_end import CELL, cap, free_end
 
 
 @dataclass
@@ -184,13 +171,13 @@ class WireDetector:
         self._locate_sheath(lab, union)
         out = {}
         for i in todo:
-            end = self._free_end(masks[i])
+            end = free_end(masks[i], (self.sheath_px - 0.5) / 2.0)
             if end is None:
                 out[i] = WireTip(self.colors.wires[i].name, None, None, False, 0.0)
                 continue
             (ex, ey), back = end
             if g is not None and math.hypot(ex - g[0], ey - g[1]) <= (
-                    self.grip_r_bin + 2.0 * self.CELL):
+                    self.grip_r_bin + 2.0 * CELL):
                 # the wire's path ends at the gripper's silhouette: it runs on under it
                 out[i] = WireTip(self.colors.wires[i].name, 2.0 * g[0] + 0.5,
                                  2.0 * g[1] + 0.5, True, 0.5, at_gripper=True)
@@ -198,122 +185,29 @@ class WireDetector:
             out[i] = self._refine_end(i, masks[i], ex, ey, back, g, others=union)
         return out
 
-    CELL = 4  # binned px per cell of the coarse grid the free end is searched on
-
-    GAP_CELLS = 40.0   # the longest stretch a wire may be hidden (e.g. under another)
-    MIN_PIECE = 8      # cells: smaller pieces are specks of a similar colour, not wire
-    GAP_COST = 3.0     # a jump across a gap costs this many times its length
-
-    def _free_end(self, m: np.ndarray):
-        """((x, y) of the free end's cell centre, (x, y) a few cells back along the
-        wire), binned px; None when the wire is not in the mask.
-
-        The wire's cells are a graph: 8-neighbours joined at their distance; each two
-        pieces (8-connected runs of cells, the wire cut where another hides it) joined
-        by their closest pair of cells, at GAP_COST times its length when within
-        GAP_CELLS. The free end is the cell farthest from the sheath exit along it.
-        Joining pieces once rather than every cell to every cell within reach keeps
-        the graph sparse: Dijkstra then costs ~0.1 ms rather than ~1 ms a wire."""
-        c = self.CELL
-        h, w = m.shape
-        hc, wc = h // c, w // c
-        pooled = cv2.resize(m[: hc * c, : wc * c], (wc, hc), interpolation=cv2.INTER_AREA)
-        core = (pooled >= 64).astype(np.uint8)  # a cell is wire when a quarter of it is
-        _n, labels, stats, _ = cv2.connectedComponentsWithStats(core, connectivity=8)
-        keep = stats[:, cv2.CC_STAT_AREA] >= self.MIN_PIECE
-        keep[0] = False                          # label 0 is the background
-        ys, xs = np.nonzero(keep[labels])
-        n = len(xs)
-        if n < 3:
-            return None
-        pts = np.column_stack([xs, ys]).astype(float)
-        index = np.full(core.shape, -1, np.int32)
-        index[ys, xs] = np.arange(n, dtype=np.int32)
-        rows, cols, costs = [], [], []
-        for dx, dy in _HALF_NEIGHBOURHOOD:      # each neighbour pair once; mirrored below
-            x2, y2 = xs + dx, ys + dy
-            inside = (x2 >= 0) & (x2 < wc) & (y2 >= 0) & (y2 < hc)
-            j = np.full(n, -1, np.int32)
-            j[inside] = index[y2[inside], x2[inside]]
-            linked = np.nonzero(j >= 0)[0]
-            rows.append(linked)
-            cols.append(j[linked])
-            costs.append(np.full(len(linked), math.hypot(dx, dy)))
-        piece = labels[ys, xs]
-        members = [np.nonzero(piece == k)[0] for k in np.unique(piece)]
-        for a, ia in enumerate(members):
-            tree = cKDTree(pts[ia])
-            for ib in members[a + 1:]:
-                d, k = tree.query(pts[ib], distance_upper_bound=self.GAP_CELLS)
-                q = int(np.argmin(d))
-                if np.isfinite(d[q]):
-                    rows.append(np.array([ia[k[q]]]))
-                    cols.append(np.array([ib[q]]))
-                    costs.append(np.array([self.GAP_COST * d[q]]))
-        r, cc, wt = np.concatenate(rows), np.concatenate(cols), np.concatenate(costs)
-        graph = csr_matrix((np.concatenate([wt, wt]), (np.concatenate([r, cc]),
-                                                       np.concatenate([cc, r]))), shape=(n, n))
-        sx, sy = (self.sheath_px - 0.5) / 2.0 / c - 0.5
-        start = int(np.argmin((xs - sx) ** 2 + (ys - sy) ** 2))
-        dist, pred = dijkstra(graph, indices=start, return_predecessors=True)
-        reach = np.isfinite(dist)
-        if reach.sum() < 3:
-            return None
-        last = int(np.argmax(np.where(reach, dist, -1.0)))
-        back = last
-        for _ in range(6):
-            p = pred[back]
-            if p < 0:
-                break
-            back = int(p)
-
-        def centre(k):
-            return ((pts[k, 0] + 0.5) * c - 0.5, (pts[k, 1] + 0.5) * c - 0.5)
-
-        return centre(last), centre(back)
-
     def _refine_end(self, i: int, m: np.ndarray, ex: float, ey: float, back, g,
                     others: np.ndarray | None = None) -> WireTip:
-        """The sub-pixel tip from the binned mask around the free end found on the grid."""
+        """The sub-pixel tip from the binned mask around the free end found on the grid;
+        the path's last steps give the heading (they may be a jump across a gap, so
+        only as a hint: the wire's own pixels give the direction)."""
         name = self.colors.wires[i].name
         r = self.r_bin
-        half = int(3 * self.CELL + 2 * r)
+        half = int(3 * CELL + 2 * r)
         x0, y0 = max(0, int(ex) - half), max(0, int(ey) - half)
         sub = m[y0: int(ey) + half + 1, x0: int(ex) + half + 1]
         ys, xs = np.nonzero(sub)
         if len(xs) < max(3.0, 0.5 * r * r):
             return WireTip(name, None, None, False, 0.0)
-        # The wire's direction at its end: the principal axis of its pixels within three
-        # radii of the end cell, turned to point along the path. (The path's own last
-        # steps may be a jump across a gap, in any direction.)
-        ux, uy = ex - back[0], ey - back[1]
-        nu = math.hypot(ux, uy) or 1.0
-        ux, uy = ux / nu, uy / nu
-        near = (xs - (ex - x0)) ** 2 + (ys - (ey - y0)) ** 2 <= (3.0 * r) ** 2
-        if near.sum() >= max(3.0, 0.5 * r * r):
-            xs, ys = xs[near], ys[near]
-            mx, my = xs.mean(), ys.mean()
-            cxx, cyy = ((xs - mx) ** 2).mean(), ((ys - my) ** 2).mean()
-            cxy = ((xs - mx) * (ys - my)).mean()
-            ang = 0.5 * math.atan2(2.0 * cxy, cxx - cyy)
-            ax, ay = math.cos(ang), math.sin(ang)
-            ux, uy = (ax, ay) if ax * ux + ay * uy >= 0 else (-ax, -ay)
-        else:
-            mx, my = back[0] - x0, back[1] - y0
-        along = (xs - mx) * ux + (ys - my) * uy
-        band = along >= float(along.max()) - r
-        cx, cy = xs[band].mean(), ys[band].mean()
-        tx = cx - CAP_CENTROID * r * ux + x0
-        ty = cy - CAP_CENTROID * r * uy + y0
-        conf = min(1.0, int(band.sum()) / (0.5 * math.pi * r * r))
-        if g is not None and _touches(xs[band] + x0, ys[band] + y0, g[0], g[1],
-                                      self.grip_r_bin + 1.5):
+        end = cap(xs + x0, ys + y0, ex, ey, ex - back[0], ey - back[1], r)
+        conf = end.fill
+        if g is not None and touches(end.band_xs, end.band_ys, g[0], g[1],
+                                     self.grip_r_bin + 1.5):
             return WireTip(name, 2.0 * g[0] + 0.5, 2.0 * g[1] + 0.5, True, 0.6 * conf,
                            at_gripper=True)
-        if others is not None and (_end_covered(others, m, tx, ty, ux, uy, r)
-                                   or _end_flanked(others, m, xs[band] + x0, ys[band] + y0, r)):
+        if others is not None and under_another_wire(others, m, end.tx, end.ty, end.ux,
+                                                     end.uy, r, end.band_xs, end.band_ys):
             conf *= COVERED_END_CONFIDENCE
-        return WireTip(name, 2.0 * tx + 0.5, 2.0 * ty + 0.5, True, conf)
+        return WireTip(name, 2.0 * end.tx + 0.5, 2.0 * end.ty + 0.5, True, conf)
 
     def _track(self, image, i: int, p, g) -> WireTip | None:
         if g is not None:
@@ -423,44 +317,29 @@ class WireDetector:
         else:  # the whole wire end lies inside: aim from the sheath
             ex = (self.sheath_px[0] - off) / scale - ox
             ey = (self.sheath_px[1] - off) / scale - oy
-        # The end: the piece's pixel farthest from the entry; its direction there from
-        # the principal axis of the pixels within three radii of it (the wire near its
-        # end, not the whole bend through the window), pointing away from the entry.
+        # The end: the piece's pixel farthest from the entry, heading away from it.
         far = int(np.argmax((xs - ex) ** 2 + (ys - ey) ** 2))
-        near = (xs - xs[far]) ** 2 + (ys - ys[far]) ** 2 <= (3.0 * r) ** 2
-        lx, ly = xs[near], ys[near]
-        mx, my = lx.mean(), ly.mean()
-        cxx, cyy = ((lx - mx) ** 2).mean(), ((ly - my) ** 2).mean()
-        cxy = ((lx - mx) * (ly - my)).mean()
-        ang = 0.5 * math.atan2(2.0 * cxy, cxx - cyy)
-        ux, uy = math.cos(ang), math.sin(ang)
-        if ux * (xs[far] - ex) + uy * (ys[far] - ey) < 0:
-            ux, uy = -ux, -uy
-        along = (lx - mx) * ux + (ly - my) * uy
-        band = along >= float(along.max()) - r
-        xs, ys = lx, ly             # the band's pixels index these from here on
-        bx, by = xs[band].mean(), ys[band].mean()
-        tx = bx - CAP_CENTROID * r * ux
-        ty = by - CAP_CENTROID * r * uy
+        fx, fy = float(xs[far]), float(ys[far])
+        end = cap(xs, ys, fx, fy, fx - ex, fy - ey, r)
+        bx, by = end.band_xs.mean(), end.band_ys.mean()
         # the wire runs on past the window's edge: the tip is not in this window
         gaps = [d for d, side in ((bx, left), (by, top), (ww - 1 - bx, right),
                                   (wh - 1 - by, bottom)) if side]
         if gaps and min(gaps) < 1.5:
             return None
-        conf = min(1.0, int(band.sum()) / (0.5 * math.pi * r * r))
-        x_full, y_full = scale * (tx + ox) + off, scale * (ty + oy) + off
+        conf = end.fill
         if g is not None:
             # The wire's far end touches the gripper's silhouette: the wire runs on under
             # it (held, or occluded), so its own end is not what we see.
             rg = self.grip_r_bin * 2.0 / scale
-            gx0, gy0 = g[0] - ox, g[1] - oy
-            if _touches(xs[band], ys[band], gx0, gy0, rg + 1.5):
+            if touches(end.band_xs, end.band_ys, g[0] - ox, g[1] - oy, rg + 1.5):
                 gx, gy = scale * g[0] + off, scale * g[1] + off
                 return WireTip(name, gx, gy, True, 0.6 * conf, at_gripper=True)
-        if others is not None and (_end_covered(others, m, tx, ty, ux, uy, r)
-                                   or _end_flanked(others, m, xs[band], ys[band], r)):
+        if others is not None and under_another_wire(others, m, end.tx, end.ty, end.ux,
+                                                     end.uy, r, end.band_xs, end.band_ys):
             conf *= COVERED_END_CONFIDENCE
-        return WireTip(name, x_full, y_full, True, conf)
+        return WireTip(name, scale * (end.tx + ox) + off, scale * (end.ty + oy) + off, True,
+                       conf)
 
 
 def measurements(tips: list[WireTip], min_confidence: float = 0.0,
@@ -480,52 +359,9 @@ def measurements(tips: list[WireTip], min_confidence: float = 0.0,
     return out
 
 
-def _end_covered(others: np.ndarray, own: np.ndarray, tx: float, ty: float, ux: float,
-                 uy: float, r: float) -> bool:
-    """Another wire lies just beyond the end cap at (tx, ty) (direction u, radius r,
-    mask pixels): probes 1–10 px past the cap's front, on the axis and r/2 either side.
-    A covering tube shows few pixels in its own colour's band near its edge — a dark
-    rim, then its shading, then a highlight — so the probes reach across it."""
-    h, w = others.shape
-    hits = 0
-    for k in (1.0, 2.5, 4.0, 6.0, 8.0, 10.0):
-        fx, fy = tx + (r + k) * ux, ty + (r + k) * uy
-        for s in (-0.5 * r, 0.0, 0.5 * r):
-            x, y = round(fx - s * uy), round(fy + s * ux)
-            if 0 <= x < w and 0 <= y < h and others[y, x] and not own[y, x]:
-                hits += 1
-    return hits >= 2
-
-
-def _end_flanked(others: np.ndarray, own: np.ndarray, bxs, bys, r: float) -> bool:
-    """Another wire touches the end cap's pixels (bxs, bys) along a wire radius or more
-    of its outline: an end cut at a slant by a wire lying over it, which probes
-    straight ahead miss."""
-    if len(bxs) == 0:
-        return False
-    h, w = others.shape
-    pad = 3
-    x0, y0 = max(0, int(bxs.min()) - pad), max(0, int(bys.min()) - pad)
-    x1, y1 = min(w, int(bxs.max()) + pad + 1), min(h, int(bys.max()) + pad + 1)
-    oy, ox = np.nonzero((others[y0:y1, x0:x1] > 0) & (own[y0:y1, x0:x1] == 0))
-    if len(ox) < r:
-        return False
-    d2 = (ox[:, None] + x0 - bxs[None, :]) ** 2 + (oy[:, None] + y0 - bys[None, :]) ** 2
-    return int((d2.min(axis=1) <= pad * pad).sum()) >= r
-
-
 def _lut3(luts: list[np.ndarray]) -> np.ndarray:
     """Three per-channel tables as the (1, 256, 3) table cv2.LUT applies per channel."""
     return np.ascontiguousarray(np.stack(luts, axis=-1).reshape(1, 256, 3))
 
 
-def _touches(xs, ys, gx: float, gy: float, radius: float) -> bool:
-    """Some of the points lie within `radius` of (gx, gy)."""
-    if len(xs) == 0:
-        return False
-    return bool(((xs - gx) ** 2 + (ys - gy) ** 2).min() <= radius * radius)
-
-
 _K3 = np.ones((3, 3), np.uint8)
-# right, down-left, down, down-right: with their mirrors, all eight neighbours
-_HALF_NEIGHBOURHOOD = ((1, 0), (-1, 1), (0, 1), (1, 1))

@@ -1,0 +1,62 @@
+"""Is a wire's seen end its own end? Tests against what may lie over it.
+
+A wire whose seen end runs into another wire may go on under it: its true end is
+hidden, and what is reported is where it disappears, with its confidence scaled by
+COVERED_END_CONFIDENCE. The gripper's silhouette is the other cover: an end touching
+it runs on under the jaws (cellctl.vision.pipeline decides held or occluded).
+All coordinates are mask pixels.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+COVERED_END_CONFIDENCE = 0.3
+
+
+def end_covered(others: np.ndarray, own: np.ndarray, tx: float, ty: float, ux: float,
+                uy: float, r: float) -> bool:
+    """Another wire lies just beyond the end cap at (tx, ty) (direction u, radius r):
+    probes 1–10 px past the cap's front, on the axis and r/2 either side. A covering
+    tube shows few pixels in its own colour's band near its edge — a dark rim, then
+    its shading, then a highlight — so the probes reach across it."""
+    h, w = others.shape
+    hits = 0
+    for k in (1.0, 2.5, 4.0, 6.0, 8.0, 10.0):
+        fx, fy = tx + (r + k) * ux, ty + (r + k) * uy
+        for s in (-0.5 * r, 0.0, 0.5 * r):
+            x, y = round(fx - s * uy), round(fy + s * ux)
+            if 0 <= x < w and 0 <= y < h and others[y, x] and not own[y, x]:
+                hits += 1
+    return hits >= 2
+
+
+def end_flanked(others: np.ndarray, own: np.ndarray, bxs, bys, r: float) -> bool:
+    """Another wire touches the end cap's pixels (bxs, bys) along a wire radius or more
+    of its outline: an end cut at a slant by a wire lying over it, which probes
+    straight ahead miss."""
+    if len(bxs) == 0:
+        return False
+    h, w = others.shape
+    pad = 3
+    x0, y0 = max(0, int(bxs.min()) - pad), max(0, int(bys.min()) - pad)
+    x1, y1 = min(w, int(bxs.max()) + pad + 1), min(h, int(bys.max()) + pad + 1)
+    oy, ox = np.nonzero((others[y0:y1, x0:x1] > 0) & (own[y0:y1, x0:x1] == 0))
+    if len(ox) < r:
+        return False
+    d2 = (ox[:, None] + x0 - bxs[None, :]) ** 2 + (oy[:, None] + y0 - bys[None, :]) ** 2
+    return int((d2.min(axis=1) <= pad * pad).sum()) >= r
+
+
+def under_another_wire(others: np.ndarray, own: np.ndarray, tx: float, ty: float,
+                       ux: float, uy: float, r: float, bxs, bys) -> bool:
+    """Either test: the end runs into another wire ahead, or along its side."""
+    return (end_covered(others, own, tx, ty, ux, uy, r)
+            or end_flanked(others, own, bxs, bys, r))
+
+
+def touches(xs, ys, gx: float, gy: float, radius: float) -> bool:
+    """Some of the points lie within `radius` of (gx, gy)."""
+    if len(xs) == 0:
+        return False
+    return bool(((xs - gx) ** 2 + (ys - gy) ** 2).min() <= radius * radius)
