@@ -37,7 +37,7 @@ def _cmd_bench(args) -> int:
         from cellctl.bench import cycle as b
 
         res = b.run(args.config, recipe=args.recipe or cfg.recipe, seeds=args.seeds,
-                    scenario=args.scenario, jobs=args.jobs)
+                    scenario=args.scenario, jobs=args.jobs, vision=args.vision)
     else:
         print(f"cellctl bench {args.what}: not built yet (see the open issues)", file=sys.stderr)
         return 2
@@ -112,6 +112,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--recipe", default=None, help="cycle: recipe (default: the config's)")
     b.add_argument("--scenario", default="random", choices=["exp1", "exp2", "exp3", "random"])
     b.add_argument("--jobs", type=int, default=1, help="cycle: worker processes")
+    b.add_argument("--vision", default="truth", choices=["truth", "pipeline"],
+                   help="cycle: the simulator's tips, or rendered frames through the detector")
     b.add_argument("--cables", type=int, default=10, help="vision: cables (x 6 lightings)")
     b.set_defaults(func=_cmd_bench)
 

@@ -96,6 +96,19 @@ def test_pipeline_vision_runs_rendered_frames_through_the_detector(root):
     assert s["aligned_order"] == ["red", "white", "green", "black"]
 
 
+@pytest.mark.parametrize("seed", [7, 12])
+def test_pipeline_vision_a_seated_end_under_another_wire_is_no_escape(cfg, seed):
+    """Random cables 7 and 12: once seated, Red's (7) and White's (12) ends are covered
+    by wires seated after them. Read as where they disappear, they looked 60–100 px out
+    of their grooves and were re-seated until `reseat_limit`; reported with a low
+    confidence, they are not taken, and the cable is done."""
+    from cellctl.simrun import run
+
+    s = run(cfg, "random", None, seed, vision="pipeline").summary
+    assert s["success"], s["fault"]
+    assert s["aligned_order"] == ["red", "white", "green", "black"]
+
+
 def test_realtime_paces_to_the_wall_clock(root):
     import os
 

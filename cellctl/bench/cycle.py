@@ -1,8 +1,10 @@
 """`cellctl bench cycle`: the closed loop over many seeds of the `random` scenario.
 
 Each seed is a different cable (sheath position, wire shapes) with at least one
-disturbance. Prints the success rate, cycle-time median and tail, cables per hour
-at the median, and how much faster than real time the loop ran (one core per job).
+disturbance. `--vision pipeline` renders every frame and runs the wire-tip detector
+on it instead of taking the simulator's truth (about five times slower). Prints the
+success rate, cycle-time median and tail, cables per hour at the median, and how
+much faster than real time the loop ran (one core per job).
 """
 
 from __future__ import annotations
@@ -16,10 +18,10 @@ from cellctl.config import load_config
 
 
 def _one(args) -> dict:
-    config_path, scenario, recipe, seed = args
+    config_path, scenario, recipe, seed, vision = args
     from cellctl.simrun import run
 
-    s = run(load_config(config_path), scenario, recipe, seed).summary
+    s = run(load_config(config_path), scenario, recipe, seed, vision=vision).summary
     unseated_without_fault = (not s["success"]) and not any(
         e["kind"] == "fault" for e in s["events"])
     return {"seed": seed, "success": s["success"], "cycle_time_s": s["cycle_time_s"],
@@ -28,8 +30,11 @@ def _one(args) -> dict:
 
 
 def run(config_path: str, recipe: str = "usb4", seeds: int = 200, scenario: str = "random",
-        jobs: int = 1, first_seed: int = 0) -> dict:
-    tasks = [(config_path, scenario, recipe, s) for s in range(first_seed, first_seed + seeds)]
+        jobs: int = 1, first_seed: int = 0, vision: str = "truth") -> dict:
+    if vision not in ("truth", "pipeline"):
+        raise ValueError(f"--vision must be truth or pipeline, not {vision!r}")
+    tasks = [(config_path, scenario, recipe, s, vision)
+             for s in range(first_seed, first_seed + seeds)]
     if jobs > 1:
         with ProcessPoolExecutor(max_workers=jobs) as ex:
             rows = list(ex.map(_one, tasks, chunksize=4))
@@ -41,6 +46,7 @@ def run(config_path: str, recipe: str = "usb4", seeds: int = 200, scenario: str 
     med = float(np.median(ct))
     return {
         "bench": "cycle", "recipe": recipe, "scenario": scenario, "seeds": seeds,
+        "vision": vision,
         "success_rate": round(len(ok) / len(rows), 4),
         "cycle_time_s": {"median": round(med, 3), "p95": round(float(np.percentile(ct, 95)), 3),
                          "max": round(float(np.max(ct)), 3)},
@@ -55,7 +61,8 @@ def run(config_path: str, recipe: str = "usb4", seeds: int = 200, scenario: str 
 
 def render(res: dict) -> str:
     c = res["cycle_time_s"]
-    lines = [f"cycle bench: {res['scenario']}, {res['seeds']} seeds, recipe {res['recipe']}",
+    lines = [f"cycle bench: {res['scenario']}, {res['seeds']} seeds, recipe {res['recipe']}, "
+             f"{res['vision']} vision",
              f"  success            {100 * res['success_rate']:.2f} %  "
              f"({len(res['failures'])} failed, {res['silent_failures']} without a fault event)",
              f"  cycle time         median {c['median']:.2f} s   p95 {c['p95']:.2f} s   "
