@@ -33,6 +33,7 @@ GAP_CELLS = 40.0    # the longest stretch a wire may be hidden (e.g. under anoth
 MIN_PIECE = 8       # cells: smaller pieces are specks of a similar colour, not wire
 GAP_COST = 3.0      # a jump across a gap costs this many times its length
 
+_K3 = np.ones((3, 3), np.uint8)
 # right, down-left, down, down-right: with their mirrors, all eight neighbours
 _HALF_NEIGHBOURHOOD = ((1, 0), (-1, 1), (0, 1), (1, 1))
 
@@ -49,7 +50,12 @@ def free_end(m: np.ndarray, start_xy) -> tuple[tuple[float, float], tuple[float,
     _n, labels, stats, _ = cv2.connectedComponentsWithStats(core, connectivity=8)
     keep = stats[:, cv2.CC_STAT_AREA] >= MIN_PIECE
     keep[0] = False                          # label 0 is the background
-    ys, xs = np.nonzero(keep[labels])
+    # A tube's highlight can split its mask into two strips joined at the cap; along
+    # them the farthest cell is the far strip's other end, back towards the sheath.
+    # Closing the kept cells by one cell (specks are gone by now) makes it one band.
+    core = cv2.morphologyEx(keep[labels].astype(np.uint8), cv2.MORPH_CLOSE, _K3)
+    _n, labels = cv2.connectedComponents(core, connectivity=8)
+    ys, xs = np.nonzero(core)
     n = len(xs)
     if n < 3:
         return None
