@@ -37,7 +37,8 @@ def _cmd_bench(args) -> int:
         from cellctl.bench import cycle as b
 
         res = b.run(args.config, recipe=args.recipe or cfg.recipe, seeds=args.seeds,
-                    scenario=args.scenario, jobs=args.jobs, vision=args.vision)
+                    scenario=args.scenario, jobs=args.jobs, vision=args.vision,
+                    first_seed=args.first_seed)
     else:
         print(f"cellctl bench {args.what}: not built yet (see the open issues)", file=sys.stderr)
         return 2
@@ -109,6 +110,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--json", action="store_true")
     b.add_argument("--steps", type=int, default=100_000, help="controller: steps per recipe")
     b.add_argument("--seeds", type=int, default=200, help="cycle: cables (seeds) to run")
+    b.add_argument("--first-seed", type=int, default=0, help="cycle: the first seed")
     b.add_argument("--recipe", default=None, help="cycle: recipe (default: the config's)")
     b.add_argument("--scenario", default="random", choices=["exp1", "exp2", "exp3", "random"])
     b.add_argument("--jobs", type=int, default=1, help="cycle: worker processes")

@@ -177,7 +177,7 @@ class VisionConfig(_Strict):
     sheath_px: Vec2 = [250.0, 630.0]    # first guess of where the wires leave the sheath
     # a tip reported with less confidence (e.g. its end runs on under another wire) is
     # not given to the estimator, which holds where the wire was last seen
-    min_confidence: Annotated[float, Field(ge=0.0, le=1.0)] = 0.35
+    min_confidence: Annotated[float, Field(ge=0.0, le=1.0)] = 0.5
 
 
 class LoopConfig(_Strict):

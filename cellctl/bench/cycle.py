@@ -46,7 +46,7 @@ def run(config_path: str, recipe: str = "usb4", seeds: int = 200, scenario: str 
     med = float(np.median(ct))
     return {
         "bench": "cycle", "recipe": recipe, "scenario": scenario, "seeds": seeds,
-        "vision": vision,
+        "first_seed": first_seed, "vision": vision,
         "success_rate": round(len(ok) / len(rows), 4),
         "cycle_time_s": {"median": round(med, 3), "p95": round(float(np.percentile(ct, 95)), 3),
                          "max": round(float(np.max(ct)), 3)},

@@ -354,7 +354,9 @@ def measurements(tips: list[WireTip], min_confidence: float = 0.0,
     place to grasp it. strict=None: dropped for every wire."""
     out = []
     for i, t in enumerate(tips):
-        unsure = t.confidence < min_confidence and (strict is None or strict[i])
+        # a held wire at the grasp point is where the jaws are, whatever its confidence
+        unsure = (t.confidence < min_confidence and not t.at_gripper
+                  and (strict is None or strict[i]))
         out.append((t.x, t.y) if t.visible and not unsure else (math.nan, math.nan))
     return out
 
