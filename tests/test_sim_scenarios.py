@@ -96,17 +96,23 @@ def test_pipeline_vision_runs_rendered_frames_through_the_detector(root):
     assert s["aligned_order"] == ["red", "white", "green", "black"]
 
 
-@pytest.mark.parametrize("seed", [7, 12])
-def test_pipeline_vision_a_seated_end_under_another_wire_is_no_escape(cfg, seed):
-    """Random cables 7 and 12: once seated, Red's (7) and White's (12) ends are covered
-    by wires seated after them. Read as where they disappear, they looked 60–100 px out
-    of their grooves and were re-seated until `reseat_limit`; reported with a low
-    confidence, they are not taken, and the cable is done."""
+@pytest.mark.parametrize("seed", [7, 12, 55])
+def test_pipeline_vision_ends_under_another_wire(cfg, seed):
+    """With the detector in the loop, wire ends that lie under another wire.
+    Random 7 and 12: once seated, Red's (7) and White's (12) ends are covered by wires
+    seated after them; read as where they disappear, they looked 60–100 px out of
+    their grooves and were re-seated until `reseat_limit`. Reported with a low
+    confidence, they are not taken. Random 55: White, grasped, runs under another wire
+    to the jaws; unseen, it was held where last seen, fell behind the gripper and was
+    called slipped until `regrasp_limit`. It now goes where the jaws go."""
     from cellctl.simrun import run
 
     s = run(cfg, "random", None, seed, vision="pipeline").summary
     assert s["success"], s["fault"]
-    assert s["aligned_order"] == ["red", "white", "green", "black"]
+    # (55's Red is pulled out of its groove after White is seated, and is re-seated)
+    order = ["white", "red", "green", "black"] if seed == 55 else ["red", "white", "green",
+                                                                   "black"]
+    assert s["aligned_order"] == order
 
 
 def test_realtime_paces_to_the_wall_clock(root):

@@ -203,6 +203,14 @@ class TwoLevelController:
                 self._grasp_off[0], self._grasp_off[1] = self._grasp_off0
         if manip:
             hidx, (hox, hoy) = held, self._grasp_off0
+            if not self._seen[held]:
+                # The wire in shut jaws, not seen (under another wire, say): it goes where
+                # the jaws go. Held where last seen, it would fall behind the moving
+                # gripper and read as slipped out; slipping is seen, not assumed.
+                wp, wv = self._wire_pos[held], self._wire_vel[held]
+                og = self._grasp_off
+                wp[0], wp[1] = u - og[0], v - og[1]
+                wv[0], wv[1] = ud, vd
             # Paper Sec. IV: "an offsetted desired position". The gripper holds the wire
             # a few px from its tool point; aim the gripper so that the *wire* lands on
             # x_di: x_di + (x − x_i), the grasp offset filtered over `grasp_offset_filter_s`.
@@ -316,15 +324,25 @@ class TwoLevelController:
     def _compose_gates(self) -> None:
         """One a-gate per wire from the sequencer's hold/defer and the blocked marks.
 
-        A seated wire not seen this step is taken to be in its groove (SKIP): its last
-        sighting may have been a misreading near other wires or the gripper, and one
-        that stopped halfway into eq. (7)'s band would hold x_o between that wire and
-        home for ever. When it is seen out of its groove again, eq. (7) acts on it."""
+        A wire not seen this step is taken to be in its groove (SKIP) when it is seated,
+        or when it was last seen inside eq. (7)'s region around its groove (a_i < 1).
+        That last sighting may have been a misreading near other wires or the gripper,
+        and a position that stopped inside the region would hold x_o between that wire
+        and home for ever. When the wire is seen again, eq. (7) acts on it."""
         seq, g, seen = self.seq, self._a_gate, self._seen
+        dII2 = self._dII * self._dII
         for i in range(self.n_wires):
-            g[i] = HOLD if seq.hold[i] else (
-                SKIP if self._blocked[i] or seq.defer[i] or (seq.seated[i] and not seen[i])
-                else FREE)
+            unseen_home = not seen[i] and (seq.seated[i] or self._near_groove(i, dII2))
+            if seq.hold[i]:
+                g[i] = HOLD
+            elif self._blocked[i] or seq.defer[i] or unseen_home:
+                g[i] = SKIP
+            else:
+                g[i] = FREE
+
+    def _near_groove(self, i: int, r2: float) -> bool:
+        (px, py), (gx, gy) = self._wire_pos[i], self._grooves[i]
+        return (px - gx) ** 2 + (py - gy) ** 2 < r2
 
     def _update_blocked(self, target: int | None, held: int | None) -> None:
         """Mark the target's groove blocked when another wire lies in it (and clear
