@@ -395,36 +395,15 @@ class TwoLevelController:
         if dt != self._vel_dt:
             self._vel_dt, self._vel_k = dt, dt / (self._tau_vel + dt)
         k = self._vel_k
+        vels = None
         if wires_vel_px is not None:
             vels = wires_vel_px.tolist() if type(wires_vel_px) is np.ndarray else wires_vel_px
-            for i in range(self.n_wires):
-                px, py = rows[i]
-                vel = vel_all[i]
-                c = px + py
-                if c - c != 0.0:          # not seen this frame: its velocity decays
-                    if seen[i]:
-                        seen[i] = False
-                        self._seen_version += 1
-                    vel[0] -= k * vel[0]
-                    vel[1] -= k * vel[1]
-                    continue
-                if not seen[i]:
-                    seen[i] = True
-                    self._seen_version += 1
-                vx, vy = vels[i]
-                c = vx + vy
-                if c - c == 0.0:
-                    vel[0], vel[1] = vx, vy
-                pos = pos_all[i]
-                pos[0], pos[1] = px, py
-                known[i] = True
-            return
         idt = 1.0 / dt
         for i in range(self.n_wires):
             px, py = rows[i]
             vel = vel_all[i]
             c = px + py
-            if c - c != 0.0:
+            if c - c != 0.0:              # not seen this frame: its velocity decays
                 if seen[i]:
                     seen[i] = False
                     self._seen_version += 1
@@ -435,9 +414,13 @@ class TwoLevelController:
                 seen[i] = True
                 self._seen_version += 1
             pos = pos_all[i]
-            if known[i]:
+            if vels is not None:          # the estimator's velocity, when it has one
+                vx, vy = vels[i]
+                c = vx + vy
+                if c - c == 0.0:
+                    vel[0], vel[1] = vx, vy
+            elif known[i]:
                 vel[0] += k * ((px - pos[0]) * idt - vel[0])
                 vel[1] += k * ((py - pos[1]) * idt - vel[1])
-            else:
-                known[i] = True
+            known[i] = True
             pos[0], pos[1] = px, py

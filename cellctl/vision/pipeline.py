@@ -365,5 +365,3 @@ def _lut3(luts: list[np.ndarray]) -> np.ndarray:
     """Three per-channel tables as the (1, 256, 3) table cv2.LUT applies per channel."""
     return np.ascontiguousarray(np.stack(luts, axis=-1).reshape(1, 256, 3))
 
-
-_K3 = np.ones((3, 3), np.uint8)
