@@ -17,11 +17,12 @@ import numpy as np
 import yaml
 
 from cellctl.config import CellConfig
+from cellctl.errors import CellctlError
 from cellctl.model.camera import PinholeCamera
 from cellctl.model.scara import ScaraArm
 
 
-class CalibrationError(ValueError):
+class CalibrationError(CellctlError, ValueError):
     pass
 
 

@@ -55,6 +55,16 @@ def _cmd_sim(args) -> int:
     return sim_main(args)
 
 
+def _cmd_run(args) -> int:
+    from cellctl.runtime.service import ServiceOptions, run_service
+
+    if args.cables is not None and args.cables < 1:
+        print("cellctl run: --cables must be at least 1", file=sys.stderr)
+        return 2
+    return run_service(ServiceOptions(config_path=args.config, cables=args.cables,
+                                      first_seed=args.first_seed, data_dir=args.data_dir))
+
+
 def _cmd_calibrate(args) -> int:
     import cv2
 
@@ -152,6 +162,18 @@ def build_parser() -> argparse.ArgumentParser:
     ch.add_argument("--config", default=str(DEFAULT_CONFIG))
     ch.add_argument("-o", "--output", required=True)
     ch.set_defaults(func=_cmd_calibrate)
+
+    r = sub.add_parser("run", help="the long-running cell service (control and vision "
+                       "processes, production cable after cable)")
+    r.add_argument("--config", default=str(DEFAULT_CONFIG),
+                   help="cell config (default: the embedded simulated cell)")
+    r.add_argument("--cables", type=int, default=None,
+                   help="stop after N cables (default: run until SIGTERM/SIGINT)")
+    r.add_argument("--first-seed", type=int, default=None,
+                   help="simulated cell: the first cable's seed (default: random, logged)")
+    r.add_argument("--data-dir", default="cellctl-data",
+                   help="where fault flight recorders are written")
+    r.set_defaults(func=_cmd_run)
 
     s = sub.add_parser("sim", help="one closed-loop run of the simulated cell")
     s.add_argument("scenario", choices=["exp1", "exp2", "exp3", "random"])

@@ -18,6 +18,8 @@ from typing import Annotated, Any, Literal
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from cellctl.errors import CellctlError
+
 ENV_PREFIX = "CELLCTL__"
 REPO_ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_CONFIG = REPO_ROOT / "config" / "sim.yaml"
@@ -30,7 +32,7 @@ PosVec3 = Annotated[list[PositiveFloat], Field(min_length=3, max_length=3)]
 PosVec2 = Annotated[list[PositiveFloat], Field(min_length=2, max_length=2)]
 
 
-class ConfigError(Exception):
+class ConfigError(CellctlError):
     """A configuration that cannot be used; `problems` lists (location, message)."""
 
     def __init__(self, source: str, problems: list[tuple[str, str]]):
@@ -76,6 +78,16 @@ class RobotConfig(_Strict):
     gravity_m_s2: float = 9.81
     tau_max: PosVec3  # N·m, N·m, N
     elbow: Literal["left", "right"] = "right"  # IK branch used to place the arm
+    # [min, max] per axis (rad, rad, m): outside them the supervisor stops the cell
+    joint_limits: Annotated[list[Vec2], Field(min_length=3, max_length=3)] = [
+        [-3.1, 3.1], [-2.9, 2.9], [-0.01, 0.06]]
+
+    @model_validator(mode="after")
+    def _limits_ordered(self) -> RobotConfig:
+        for j, (lo, hi) in enumerate(self.joint_limits):
+            if not lo < hi:
+                raise ValueError(f"joint_limits[{j}]: min {lo} must be below max {hi}")
+        return self
 
 
 class CameraIntrinsics(_Strict):
@@ -181,9 +193,20 @@ class VisionConfig(_Strict):
 
 
 class LoopConfig(_Strict):
-    rate_hz: PositiveFloat = 1000.0
-    max_missed_in_row: Annotated[int, Field(ge=1)] = 20
-    sched_fifo_priority: Annotated[int, Field(ge=0, le=99)] = 80
+    """The 1 kHz control process (cellctl.runtime) and its supervision."""
+
+    rate_hz: Annotated[float, Field(ge=50, le=10000)] = 1000.0
+    max_missed_in_row: Annotated[int, Field(ge=1)] = 20  # deadlines missed → fault
+    sched_fifo_priority: Annotated[int, Field(ge=0, le=99)] = 80  # 0: no SCHED_FIFO
+    cpu: Annotated[int, Field(ge=0)] | None = None  # the control process' core; None: last
+    spin_us: Annotated[float, Field(ge=0, le=2000)] = 150.0  # busy-wait before a deadline
+    stop_ramp_s: Annotated[float, Field(ge=0, le=5)] = 0.2  # torque → 0 on a fault
+    vision_stale_frames: Annotated[int, Field(ge=2)] = 10  # then hold, start nothing new
+    vision_lost_s: PositiveFloat = 1.0  # then the fault vision_lost
+    hold_kp: PosVec3 = [30.0, 10.0, 2000.0]  # N·m/rad, N·m/rad, N/m: holding position
+    hold_kd: PosVec3 = [6.0, 1.0, 50.0]      # N·m·s/rad, N·m·s/rad, N·s/m
+    torque_limit_margin: Annotated[float, Field(ge=1.0)] = 1.05  # measured vs tau_max
+    recorder_s: Annotated[float, Field(ge=2.0, le=120.0)] = 4.0  # flight recorder span
 
 
 class ApiConfig(_Strict):
@@ -244,6 +267,10 @@ class SimConfig(_Strict):
     sheath_jitter_px: NonNegFloat = 40.0    # the cable lies a few mm differently each time
     camera_noise_px: NonNegFloat = 0.2
     camera_latency_jitter_s: NonNegFloat = 0.002
+    # what the vision process of `cellctl run` gives the loop on the simulated cell:
+    # rendered frames through the detector, or the projected true tips with noise
+    service_vision: Literal["pipeline", "truth"] = "pipeline"
+    scenario: Literal["exp1", "exp2", "exp3", "random"] = "random"  # of each cable
     wire: SimWireConfig = SimWireConfig()
     gripper: SimGripperConfig = SimGripperConfig()
     groove: SimGrooveConfig = SimGrooveConfig()

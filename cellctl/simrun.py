@@ -20,10 +20,15 @@ import numpy as np
 
 from cellctl.config import CellConfig, load_config
 from cellctl.control import Decision, TwoLevelController
+from cellctl.runtime.faults import Fault
+from cellctl.runtime.loop import ControlLoop
+from cellctl.runtime.recorder import FlightRecorder
+from cellctl.runtime.supervision import Supervisor
+from cellctl.runtime.wires import FeedWires
 from cellctl.vision.estimator import TipEstimator
 from sim_backend.camera_feed import CameraFeed
-from sim_backend.scenarios import build
-from sim_backend.world import SimWorld
+from sim_backend.cell import SimCell
+from sim_backend.drivers import SimGripper, SimMotion
 
 
 @dataclass
@@ -44,20 +49,19 @@ class RunResult:
     trace: Trace
     grooves_px: np.ndarray
     colors: list
+    cell_fault: Fault | None = None   # a cell fault, with the flight recorder attached
 
 
 def run(cfg: CellConfig, scenario: str, recipe_name: str | None = None, seed: int = 0,
         vision: str = "truth", realtime: bool = False, trace: bool = False) -> RunResult:
+    """One cable on the simulated cell, through the same ControlLoop as the service,
+    ticked on the simulated clock."""
     if vision not in ("truth", "pipeline"):
         raise ValueError(f"--vision must be truth or pipeline, not {vision!r}")
     recipe = cfg.load_recipe(recipe_name)
-    sc = build(scenario, cfg, recipe, seed)
-    world = SimWorld(cfg, recipe, sc.layout, seed=seed)
-    world.hands = sc.hands
-    for h in sc.hands:
-        world.on_event(lambda t, ev, h=h: h.trigger.arm(t, ev))
-    for f in sc.camera_faults:
-        world.on_event(lambda t, ev, f=f: f.trigger.arm(t, ev))
+    cell = SimCell(cfg, recipe, scenario)
+    sc = cell.load(seed)
+    world = cell.world
     ctrl = TwoLevelController.from_config(cfg, recipe)
     rng = np.random.default_rng([seed, 0xCA3E7A])
     cam = cfg.camera
@@ -66,10 +70,22 @@ def run(cfg: CellConfig, scenario: str, recipe_name: str | None = None, seed: in
     if vision == "pipeline":
         measure = _pipeline_measure(cfg, recipe, sc.layout, world, ctrl, est, seed)
     feed = CameraFeed(world, cam.fps, cam.latency_s, cfg.sim.camera_latency_jitter_s,
-                           cfg.sim.camera_noise_px, rng, sc.camera_faults, measure)
+                      cfg.sim.camera_noise_px, rng, sc.camera_faults, measure)
     tr = Trace()
+
+    def on_frame(t_cap: float, truth) -> None:
+        out = ctrl.out
+        tr.t.append(t_cap)
+        tr.tips_px.append(truth)
+        tr.tool_px.append(world.tool_px())
+        tr.x_o.append(out.x_o)
+        tr.phase.append(out.phase.value)
+        tr.tau.append(out.tau)
+
+    wires = FeedWires(feed, est, on_frame if trace else None)
+    loop = build_sim_loop(cfg, ctrl, cell, wires)
     n = len(recipe.wires)
-    max_tau = np.zeros(3)
+    max_tau = [0.0, 0.0, 0.0]
     ctrl_events: list[tuple[float, str, int | None]] = []
     t_home = None
     t_end = cfg.sim.max_time_s
@@ -77,40 +93,27 @@ def run(cfg: CellConfig, scenario: str, recipe_name: str | None = None, seed: in
     t = 0.0
     done = False
     fault = None
+    loop.begin_cable(t)
     while t < t_end and not done:
-        for t_cap, _fid, tips, truth in feed.poll(t):
-            est.update(t_cap, tips.tolist())
-            if trace:
-                tr.t.append(t_cap)
-                tr.tips_px.append(truth)
-                tr.tool_px.append(world.tool_px())
-                tr.x_o.append(ctrl.out.x_o)
-                tr.phase.append(ctrl.out.phase.value)
-                tr.tau.append(ctrl.out.tau)
-        q, qd = world.arm_state()
-        est.set_carrier(ctrl.carried_wire)
-        pos, vel = est.predict(t)
-        out = ctrl.step(t, q, qd, pos, world.gripper_closed, vel)
-        est.record_gripper(t, *out._x, *out._xd)
-        tau = out.tau_tuple
+        decision = loop.tick(t)
+        tau = loop.tau_nm
         for j in range(3):
             a = abs(tau[j])
             if a > max_tau[j]:
                 max_tau[j] = a
-        world.write_torque(tau)
-        world.write_gripper(out.grip)
-        if out.event is not None:
-            kind = out.event[0]
+        if decision is not None:
+            kind = decision[0]
             if kind is Decision.HOME:
                 ctrl_events.append((round(t, 4), "home", None))
                 if all(world.seated()):
                     t_home = t
                     done = True
             elif kind is Decision.FAULT:
-                fault = out.fault
                 ctrl_events.append((round(t, 4), "fault", None))
                 done = True
-        world.step()
+        if loop.new_fault is not None and fault is None:
+            fault = loop.new_fault.label
+            done = True
         t = world.t
         if realtime:
             lag = t - (time.perf_counter() - wall0)
@@ -120,6 +123,8 @@ def run(cfg: CellConfig, scenario: str, recipe_name: str | None = None, seed: in
     seated = world.seated()
     if not done:
         fault = "timeout"
+        ctrl_events.append((round(t, 4), "fault", None))
+    if fault is not None and not any(k == "fault" for _, k, _ in ctrl_events):
         ctrl_events.append((round(t, 4), "fault", None))
     events = [{"t": e.t, "kind": e.kind, "wire": recipe.colors[e.wire]} for e in world.events]
     events += [{"t": te, "kind": k, "wire": None if w is None else recipe.colors[w]}
@@ -144,35 +149,54 @@ def run(cfg: CellConfig, scenario: str, recipe_name: str | None = None, seed: in
         "vision": vision, "disturbance": sc.description, "fault": fault,
         "frames_dropped": feed.dropped,
     }
-    return RunResult(summary, tr, ctrl.grooves_px, recipe.colors)
+    return RunResult(summary, tr, ctrl.grooves_px, recipe.colors, loop.fault)
+
+
+def build_sim_loop(cfg: CellConfig, ctrl: TwoLevelController, cell: SimCell,
+                   wires) -> ControlLoop:
+    """The control loop on the `sim` drivers: one construction site for `cellctl sim`,
+    `bench cycle` and the control process on the simulated cell."""
+    motion, gripper = SimMotion(cell), SimGripper(cell)
+    for d in (motion, gripper):
+        d.configure()
+        d.activate()
+    rec = FlightRecorder(int(cfg.loop.recorder_s * cfg.loop.rate_hz))
+    return ControlLoop(ctrl, motion, gripper, wires, Supervisor(cfg, ctrl.robot.arm), rec)
 
 
 def _pipeline_measure(cfg: CellConfig, recipe, layout, world, ctrl, est, seed: int):
     """Render the frame the camera exposes now and run the vision pipeline on it,
     tracking around the estimator's prediction, with the gripper masked where the
     encoders put it."""
-    from cellctl.vision.colors import ColorTable
-    from cellctl.vision.pipeline import WireDetector, measurements
+    from cellctl.vision.pipeline import measurements
     from sim_backend.render import CameraRenderer
 
     renderer = CameraRenderer(cfg, recipe, layout, seed=seed)
-    px_m = renderer.px_per_m
-    detector = WireDetector(ColorTable.from_recipe(recipe), cfg.camera.pixel_format,
-                            wire_width_px=2 * cfg.sim.wire.radius_m * px_m,
-                            gripper_radius_px=renderer.GRIPPER_RADIUS_M * px_m,
-                            sheath_px=cfg.sim.sheath_exit_px)
+    detector = sim_detector(cfg, recipe, renderer)
 
     def measure(t: float):
         frame = renderer.render(world, t)
         predicted, _ = est.predict(t)
-        held = ctrl.seq.held if world.gripper_closed else None
-        tips = detector.detect(frame.image, predicted=predicted, gripper_px=ctrl.out._x,
+        held = ctrl.held_wire if world.gripper_closed else None
+        tips = detector.detect(frame.image, predicted=predicted, gripper_px=ctrl.out.x_px,
                                held=held)
         # unsure sightings only for a wire never yet seen well
-        strict = [s or k for s, k in zip(ctrl.seq.seated, ctrl.wires_known, strict=True)]
+        strict = [s or k for s, k in zip(ctrl.seated, ctrl.wires_known, strict=True)]
         return measurements(tips, cfg.vision.min_confidence, strict=strict)
 
     return measure
+
+
+def sim_detector(cfg: CellConfig, recipe, renderer):
+    """The wire detector for the simulated camera (its wire and gripper sizes)."""
+    from cellctl.vision.colors import ColorTable
+    from cellctl.vision.pipeline import WireDetector
+
+    px_m = renderer.px_per_m
+    return WireDetector(ColorTable.from_recipe(recipe), cfg.camera.pixel_format,
+                        wire_width_px=2 * cfg.sim.wire.radius_m * px_m,
+                        gripper_radius_px=renderer.GRIPPER_RADIUS_M * px_m,
+                        sheath_px=cfg.sim.sheath_exit_px)
 
 
 def main(args) -> int:

@@ -1,7 +1,10 @@
-"""One exception hierarchy for every driver (as python-can roots its in CanError)."""
+"""One exception hierarchy for every driver (as python-can roots its in CanError),
+itself under the project's root `cellctl.errors.CellctlError`."""
+
+from cellctl.errors import CellctlError
 
 
-class DriverError(Exception):
+class DriverError(CellctlError):
     """Base of every driver failure."""
 
 

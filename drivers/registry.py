@@ -10,16 +10,21 @@ from importlib.metadata import entry_points
 
 from drivers.errors import DriverConfigError, DriverNotAvailable
 
-GROUPS = {"camera": "cellctl.drivers.camera"}
+GROUPS = {"camera": "cellctl.drivers.camera", "motion": "cellctl.drivers.motion",
+          "gripper": "cellctl.drivers.gripper"}
 # The same table as pyproject.toml's entry points, for a source tree not installed.
 BUILTIN = {
     "camera": {"pylon": "drivers.camera_pylon:PylonCamera",
                "file": "drivers.camera_file:FileCamera",
                "sim": "drivers.camera_sim:SimCamera"},
+    "motion": {"sim": "sim_backend.drivers:SimMotion"},
+    "gripper": {"sim": "sim_backend.drivers:SimGripper"},
 }
 
 
 def available(kind: str) -> dict[str, str]:
+    if kind not in GROUPS:
+        raise DriverNotAvailable(f"no driver kind {kind!r}; known: {', '.join(GROUPS)}")
     table = dict(BUILTIN.get(kind, {}))
     for ep in entry_points(group=GROUPS[kind]):
         table[ep.name] = ep.value

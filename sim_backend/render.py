@@ -15,12 +15,13 @@ and the gripper is redrawn and mosaicked into a copy of the static raw frame.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
 from cellctl.config import CellConfig, Recipe
+from drivers.base import Frame
 
 # GenICam Bayer name → (row, col) offsets of B, G1, G2, R in the 2×2 cell
 BAYER_CELLS = {
@@ -60,16 +61,14 @@ class Lighting:
     table_bgr: tuple[int, int, int] = (112, 118, 122)
 
 
-@dataclass
-class Frame:
-    image: np.ndarray          # (H, W) uint8 raw Bayer, or (H, W, 3) BGR for BGR8
-    t: float                   # exposure time, s
-    id: int
-    pixel_format: str
-    truth_tips_px: np.ndarray = field(default=None)    # (N, 2)
-    truth_visible: np.ndarray = field(default=None)    # (N,) tip not under the gripper
-    truth_covered: np.ndarray = field(default=None)    # (N,) tip under a wire drawn later
-    tool_px: np.ndarray = field(default=None)          # (2,)
+@dataclass(frozen=True)
+class FrameTruth:
+    """What the renderer knows of a frame besides its picture (`Frame.truth`)."""
+
+    tips_px: np.ndarray        # (N, 2)
+    visible: np.ndarray        # (N,) tip not under the gripper
+    covered: np.ndarray        # (N,) tip under a wire drawn later
+    tool_px: np.ndarray        # (2,)
 
 
 class CameraRenderer:
@@ -192,8 +191,8 @@ class CameraRenderer:
         reach = (self.wire_px + 2) / 2.0
         covered = np.array([any(_distance_to_polyline(tips[i], wires_px[j]) < reach
                                 for j in range(i + 1, n)) for i in range(n)])
-        return Frame(out, t, self.frame_id, self.pattern, truth_tips_px=tips,
-                     truth_visible=visible, truth_covered=covered, tool_px=tool)
+        return Frame(out, t, self.frame_id, self.pattern,
+                     truth=FrameTruth(tips, visible, covered, tool))
 
     def _draw_wire(self, img: np.ndarray, pts: np.ndarray, bgr) -> None:
         p = np.round(pts * 16).astype(np.int32).reshape(-1, 1, 2)

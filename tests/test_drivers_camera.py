@@ -199,7 +199,7 @@ def test_pylon_frames_through_the_detector(emulator_run, cfg):
     img = cv2.imread(str(d / "frame.png"), cv2.IMREAD_UNCHANGED)  # what the camera gave
     tips = WireDetector(ColorTable.from_recipe(cfg.load_recipe()), "BayerBG8",
                         sheath_px=cfg.vision.sheath_px).detect(img)
-    for t, (u, v) in zip(tips, frame.truth_tips_px, strict=True):
+    for t, (u, v) in zip(tips, frame.truth.tips_px, strict=True):
         assert t.visible and np.hypot(t.x - u, t.y - v) < 3.5
 
 

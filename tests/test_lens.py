@@ -58,7 +58,7 @@ def test_tips_from_a_distorted_image_land_on_the_pinhole_truth(cfg):
     lens = _lens(cfg)
     raw = _distorted_image(frame.image, lens)
     colors = ColorTable.from_recipe(recipe)
-    truth = frame.truth_tips_px
+    truth = frame.truth.tips_px
     err = {}
     for name, lm in (("pinhole", None), ("lens", lens)):
         # the sheath exit moves with the lens too; the detector re-locates it

@@ -24,8 +24,8 @@ def test_frames_are_raw_bayer_full_resolution_and_deterministic(cfg, scene):
     assert a.image.shape == (1024, 1280) and a.image.dtype == np.uint8
     assert a.pixel_format == "BayerBG8"
     assert np.array_equal(a.image, b.image) and not np.array_equal(a.image, c.image)
-    assert a.truth_tips_px.shape == (4, 2) and a.truth_visible.all()
-    assert np.allclose(a.truth_tips_px, world.tips_px())
+    assert a.truth.tips_px.shape == (4, 2) and a.truth.visible.all()
+    assert np.allclose(a.truth.tips_px, world.tips_px())
 
 
 def test_bayer_phase_matches_genicam_names():
@@ -49,12 +49,12 @@ def test_wire_colours_at_the_tips(cfg, scene):
     f = CameraRenderer(cfg, recipe, layout, seed=1, lighting=Lighting(noise_dn=0)).render(world, 0)
     # GenICam BayerBG8 is OpenCV's BayerRG (OpenCV names the pattern from pixel (1, 1))
     bgr = cv2.cvtColor(f.image, cv2.COLOR_BayerRG2BGR)
-    for i in range(len(f.truth_tips_px)):
+    for i in range(len(f.truth.tips_px)):
         # a little back from the tip, along the wire, is its body colour
         pts = world.wire_points_xy(i)
         back = world.camera.project(np.r_[pts[-2], world.layout.z_m])
-        d = back - f.truth_tips_px[i]
-        p = f.truth_tips_px[i] + 10 * d / np.linalg.norm(d)
+        d = back - f.truth.tips_px[i]
+        p = f.truth.tips_px[i] + 10 * d / np.linalg.norm(d)
         b, g, r = bgr[round(p[1]), round(p[0])].astype(int)
         want = recipe.wires[i].display_rgb
         assert abs(r - want[0]) < 60 and abs(g - want[1]) < 60 and abs(b - want[2]) < 60, (
@@ -72,4 +72,4 @@ def test_the_gripper_occludes_what_is_under_it(cfg, scene):
 
     mujoco.mj_forward(world.model, world.data)
     f = r.render(world, 0.0)
-    assert not f.truth_visible[0] and f.truth_visible[1:].all()
+    assert not f.truth.visible[0] and f.truth.visible[1:].all()

@@ -66,12 +66,12 @@ def test_every_colour_found_and_tips_accurate_over_lighting(cfg, frames):
         det = WireDetector(ColorTable.from_recipe(recipe), "BayerBG8",
                            sheath_px=cfg.sim.sheath_exit_px)
         full = det.detect(f.image)
-        tracked = det.detect(f.image, predicted=f.truth_tips_px + 4.0)
+        tracked = det.detect(f.image, predicted=f.truth.tips_px + 4.0)
         for mode, tips in (("re-acquire", full), ("tracking", tracked)):
             assert [t.color for t in tips] == recipe.colors
             assert all(t.visible for t in tips), mode   # colour identity: every wire found
             errs[mode] += [math.hypot(t.x - u, t.y - v) for t, (u, v), hidden in
-                           zip(tips, f.truth_tips_px, f.truth_covered, strict=True)
+                           zip(tips, f.truth.tips_px, f.truth.covered, strict=True)
                            if not hidden]
     # the targets: ≤ 1 px RMS, ≤ 3 px worst (measured ~0.7 and ~1.7, README)
     for mode, e in errs.items():
@@ -85,7 +85,7 @@ def test_tracking_windows_give_the_same_tips(cfg, frames):
     det = WireDetector(ColorTable.from_recipe(recipe), "BayerBG8",
                        sheath_px=cfg.sim.sheath_exit_px)
     full = det.detect(f.image)
-    tracked = det.detect(f.image, predicted=f.truth_tips_px + 6.0)
+    tracked = det.detect(f.image, predicted=f.truth.tips_px + 6.0)
     assert det.last_reacquired == []
     for a, b in zip(full, tracked, strict=True):
         assert math.hypot(a.x - b.x, a.y - b.y) < 1.0
@@ -98,13 +98,13 @@ def test_a_tip_at_the_image_edge_is_tracked_in_its_clipped_window(cfg):
     from scenes import scene
 
     recipe, _world, _r, f = scene(cfg, 33, render_seed=3300)
-    assert f.truth_tips_px[3][1] > 1024 - 12
+    assert f.truth.tips_px[3][1] > 1024 - 12
     det = WireDetector(ColorTable.from_recipe(recipe), "BayerBG8",
                        sheath_px=cfg.sim.sheath_exit_px)
     det.detect(f.image)
-    tips = det.detect(f.image, predicted=f.truth_tips_px + 4.0)
+    tips = det.detect(f.image, predicted=f.truth.tips_px + 4.0)
     assert det.last_reacquired == []
-    u, v = f.truth_tips_px[3]
+    u, v = f.truth.tips_px[3]
     assert math.hypot(tips[3].x - u, tips[3].y - v) < 1.5
 
 
@@ -130,10 +130,10 @@ def test_an_end_running_under_another_wire_has_a_low_confidence(cfg):
     from cellctl.vision.pipeline import measurements
 
     recipe, _world, _r, f = scene(cfg, 37, render_seed=3700)
-    assert list(f.truth_covered) == [True, False, False, False]
+    assert list(f.truth.covered) == [True, False, False, False]
     det = WireDetector(ColorTable.from_recipe(recipe), "BayerBG8",
                        sheath_px=cfg.sim.sheath_exit_px)
-    for tips in (det.detect(f.image), det.detect(f.image, predicted=f.truth_tips_px + 4.0)):
+    for tips in (det.detect(f.image), det.detect(f.image, predicted=f.truth.tips_px + 4.0)):
         assert tips[0].visible and tips[0].confidence < cfg.vision.min_confidence
         assert all(t.confidence > 0.6 for t in tips[1:])
         m = measurements(tips, cfg.vision.min_confidence)
@@ -155,16 +155,16 @@ def test_a_wire_under_the_gripper_is_reported_at_the_grasp_point(cfg):
     world.data.qpos[0:3] = ScaraArm(world.arm_params).ik(tip[0], tip[1], 0.0005)
     mujoco.mj_forward(world.model, world.data)
     f = CameraRenderer(cfg, recipe, layout, seed=1).render(world, 0.0)
-    assert not f.truth_visible[0]
+    assert not f.truth.visible[0]
     det = WireDetector(ColorTable.from_recipe(recipe), "BayerBG8",
                        sheath_px=cfg.sim.sheath_exit_px)
-    tips = det.detect(f.image, gripper_px=f.tool_px, held=0)
+    tips = det.detect(f.image, gripper_px=f.truth.tool_px, held=0)
     assert tips[0].visible and tips[0].at_gripper
-    assert math.hypot(tips[0].x - f.tool_px[0], tips[0].y - f.tool_px[1]) < 1.0
+    assert math.hypot(tips[0].x - f.truth.tool_px[0], tips[0].y - f.truth.tool_px[1]) < 1.0
     assert tips[0].confidence < 1.0
     # under open jaws (or the jaws of another wire) the same tip is occluded, not moved
     for held in (None, 2):
-        t0 = det.detect(f.image, gripper_px=f.tool_px, held=held)[0]
+        t0 = det.detect(f.image, gripper_px=f.truth.tool_px, held=held)[0]
         assert not t0.visible and t0.x is None
 
 
@@ -173,7 +173,7 @@ def test_colour_file_round_trip_and_errors(tmp_path, cfg, frames):
     f = fs[0]
     det = WireDetector(ColorTable.from_recipe(recipe), "BayerBG8")
     lab = det.lab_image(f.image)
-    pts = {c: tuple(p) for c, p in zip(recipe.colors, f.truth_tips_px, strict=True)}
+    pts = {c: tuple(p) for c, p in zip(recipe.colors, f.truth.tips_px, strict=True)}
     t = ColorTable.teach(lab, recipe, pts)
     path = tmp_path / "colors.yaml"
     t.save(path)

@@ -24,7 +24,7 @@ def images(cfg, tmp_path_factory):
     cv2.imwrite(str(d / "raw.png"), f.image)
     cv2.imwrite(str(d / "frame.jpg"), demosaic(f.image, "BayerBG8"),
                 [cv2.IMWRITE_JPEG_QUALITY, 95])
-    return d, f.truth_tips_px, recipe
+    return d, f.truth.tips_px, recipe
 
 
 def test_detect_json_one_object_per_image(images, root):

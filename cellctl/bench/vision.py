@@ -55,7 +55,7 @@ def run(cfg: CellConfig, cables: int = 10, repeats: int = 5) -> dict:
             t0 = time.perf_counter()
             tips = det.detect(f.image)
             reacq.append((time.perf_counter() - t0) * 1e3)
-        for tp, (u, v), hidden in zip(tips, f.truth_tips_px, f.truth_covered, strict=True):
+        for tp, (u, v), hidden in zip(tips, f.truth.tips_px, f.truth.covered, strict=True):
             if hidden:
                 covered_conf.append(tp.confidence)
                 continue
@@ -65,7 +65,7 @@ def run(cfg: CellConfig, cables: int = 10, repeats: int = 5) -> dict:
             if tp.confidence >= cfg.vision.min_confidence:
                 sure_errs.append(e)
             by_light.setdefault(k_light, []).append(e)
-        predicted = f.truth_tips_px + 4.0
+        predicted = f.truth.tips_px + 4.0
         for k in range(repeats):
             t0 = time.perf_counter()
             tips = det.detect(f.image, predicted=predicted)
@@ -76,7 +76,7 @@ def run(cfg: CellConfig, cables: int = 10, repeats: int = 5) -> dict:
             track.append((t1 - t0) * 1e3)
             latency.append((t2 - t0) * 1e3)
         track_errs += [math.hypot(tp.x - u, tp.y - v) if tp.visible else math.inf
-                       for tp, (u, v), hidden in zip(tips, f.truth_tips_px, f.truth_covered,
+                       for tp, (u, v), hidden in zip(tips, f.truth.tips_px, f.truth.covered,
                                                      strict=True) if not hidden]
     e = np.array(errs)
     te = np.array(track_errs)

@@ -29,52 +29,58 @@ from cellctl.model.visual_robot import VisualRobot
 
 
 class ControlOutput:
-    """One step's result. The hot path stores plain floats; the array attributes
-    (`tau`, `x`, `x_o`, `xd_o`, `w`, `a`, `s`) are built as fresh numpy arrays when
-    read. The object itself is reused by the next step: `copy()` keeps a snapshot."""
+    """One step's result, as public named fields.
 
-    __slots__ = ("_a", "_r", "_tau", "_w", "_x", "_x_o", "_xd", "_xd_o", "event", "fault",
-                 "grip", "phase", "target")
+    The hot path stores plain floats and tuples (`tau_nm`, `x_px`, ...); the array
+    attributes of DESIGN.md 3.4 (`tau`, `x`, `x_o`, `xd_o`, `w`, `a`, `s`) are built
+    as fresh numpy arrays when read. The object itself is reused by the next step:
+    `copy()` keeps a snapshot."""
+
+    __slots__ = ("_sliding", "a_values", "event", "fault", "grip", "phase", "target",
+                 "tau_nm", "w_values", "x_px", "xd_px_s", "xdo_px_s", "xo_px")
 
     def __init__(self, n: int, n_wires: int):
-        self._tau = (0.0,) * n
-        self._r = (0.0,) * 7   # sliding_torque's (τ unlimited, s, V)
-        self._x = self._x_o = self._xd_o = self._xd = (0.0, 0.0)
-        self._w = [0.0] * n_wires
-        self._a = [1.0] * n_wires
+        self.tau_nm: tuple[float, ...] = (0.0,) * n   # limited, per axis (N·m, N·m, N)
+        self._sliding = (0.0,) * 7   # sliding_torque's result: τ of eq. (10), s, V
+        self.x_px = self.xo_px = (0.0, 0.0)           # gripper image point, eq. (8)
+        self.xd_px_s = self.xdo_px_s = (0.0, 0.0)     # their velocities
+        self.w_values = [0.0] * n_wires                # eq. (4) after the grip gate
+        self.a_values = [1.0] * n_wires                # eq. (7) after the hold gate
         self.grip = False
         self.target: int | None = None
         self.phase = Phase.WAIT
         self.event: tuple | None = None    # (Decision, wire index | None) made this step
         self.fault: str | None = None      # latched until reset()
 
-    tau = property(lambda self: np.array(self._tau), doc="(n,) N·m / N, limited")
-    s = property(lambda self: np.array(self._r[3:6]), doc="(n,) eq. (9)")
-    V = property(lambda self: self._r[6], doc="eq. (12)")
-    saturated = property(lambda self: self._tau != self._r[:3],
+    tau_cmd_nm = property(lambda self: self._sliding[:3], doc="eq. (10) before limiting")
+    s_rad_s = property(lambda self: self._sliding[3:6], doc="eq. (9)")
+    V = property(lambda self: self._sliding[6], doc="eq. (12)")
+    saturated = property(lambda self: self.tau_nm != self._sliding[:3],
                          doc="some axis was clipped by the output stage this step")
-    x = property(lambda self: np.array(self._x), doc="(2,) px, gripper image point")
-    xd = property(lambda self: np.array(self._xd), doc="(2,) px/s, gripper image velocity")
-    x_o = property(lambda self: np.array(self._x_o), doc="(2,) px, eq. (8)")
-    xd_o = property(lambda self: np.array(self._xd_o), doc="(2,) px/s")
-    w = property(lambda self: np.array(self._w), doc="(N,) eq. (4) after the grip gate")
-    a = property(lambda self: np.array(self._a), doc="(N,) eq. (7) after the hold gate")
+    tau = property(lambda self: np.array(self.tau_nm), doc="(n,) N·m / N, limited")
+    s = property(lambda self: np.array(self._sliding[3:6]), doc="(n,) eq. (9)")
+    x = property(lambda self: np.array(self.x_px), doc="(2,) px, gripper image point")
+    xd = property(lambda self: np.array(self.xd_px_s), doc="(2,) px/s, gripper velocity")
+    x_o = property(lambda self: np.array(self.xo_px), doc="(2,) px, eq. (8)")
+    xd_o = property(lambda self: np.array(self.xdo_px_s), doc="(2,) px/s")
+    w = property(lambda self: np.array(self.w_values), doc="(N,) eq. (4) after the grip gate")
+    a = property(lambda self: np.array(self.a_values), doc="(N,) eq. (7) after the hold gate")
 
     @property
     def tau_tuple(self) -> tuple:
-        """τ as floats, for drivers in the 1 kHz loop (no array built)."""
-        return self._tau
+        """τ as floats (the name the first drivers used; `tau_nm` is the same)."""
+        return self.tau_nm
 
     def copy(self) -> ControlOutput:
-        c = ControlOutput(len(self._tau), len(self._w))
+        c = ControlOutput(len(self.tau_nm), len(self.w_values))
         for k in self.__slots__:
             setattr(c, k, getattr(self, k))
-        c._w, c._a = list(self._w), list(self._a)
+        c.w_values, c.a_values = list(self.w_values), list(self.a_values)
         return c
 
     def __repr__(self) -> str:
         return (f"ControlOutput(phase={self.phase.value}, target={self.target}, "
-                f"grip={self.grip}, tau={self._tau}, x={self._x}, x_o={self._x_o}, "
+                f"grip={self.grip}, tau={self.tau_nm}, x={self.x_px}, x_o={self.xo_px}, "
                 f"V={self.V:.4g}, fault={self.fault})")
 
 
@@ -133,6 +139,16 @@ class TwoLevelController:
         """The wire the gripper holds and moves (manipulation or release), else None."""
         seq = self.seq
         return seq.held if seq.phase in (Phase.MANIPULATE, Phase.RELEASE) else None
+
+    @property
+    def held_wire(self) -> int | None:
+        """The wire the jaws were closed on (closing, manipulating, releasing), else None."""
+        return self.seq.held
+
+    @property
+    def seated(self) -> list[bool]:
+        """Per wire: released at its groove and not seen to escape since."""
+        return list(self.seq.seated)
 
     @property
     def wires_known(self) -> list[bool]:
@@ -306,15 +322,15 @@ class TwoLevelController:
                (m1 if t1_ > m1 else (-m1 if t1_ < -m1 else t1_)),
                (m2 if t2_ > m2 else (-m2 if t2_ < -m2 else t2_)))
 
-        out._tau = tau
-        out._r = r
+        out.tau_nm = tau
+        out._sliding = r
         out.grip = seq.grip
-        out._x = (u, v)
-        out._xd = (ud, vd)
-        out._x_o = (st.x_o[0], st.x_o[1])
-        out._xd_o = (xdo0, xdo1)
-        out._w = st.w
-        out._a = st.a
+        out.x_px = (u, v)
+        out.xd_px_s = (ud, vd)
+        out.xo_px = (st.x_o[0], st.x_o[1])
+        out.xdo_px_s = (xdo0, xdo1)
+        out.w_values = st.w
+        out.a_values = st.a
         out.target = target
         out.phase = seq.phase
         out.event = event
@@ -376,8 +392,8 @@ class TwoLevelController:
 
     def _faulted(self, out: ControlOutput, t: float) -> ControlOutput:
         first = out.phase is not Phase.FAULT
-        out._tau = (0.0,) * self.robot.n
-        out._r = (0.0,) * 7
+        out.tau_nm = (0.0,) * self.robot.n
+        out._sliding = (0.0,) * 7
         out.grip = self.seq.grip  # a fault does not drop a held wire; the supervisor decides
         out.phase = Phase.FAULT
         out.fault = self._fault

@@ -10,6 +10,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from cellctl.errors import CellctlError
+
 OPENCV_DEMOSAIC = {
     "BayerBG8": cv2.COLOR_BayerRG2BGR,
     "BayerRG8": cv2.COLOR_BayerBG2BGR,
@@ -23,7 +25,7 @@ _BR = {"BayerBG8": ((0, 0), (1, 1)), "BayerRG8": ((1, 1), (0, 0)),
        "BayerGB8": ((0, 1), (1, 0)), "BayerGR8": ((1, 0), (0, 1))}
 
 
-class ImageFormatError(ValueError):
+class ImageFormatError(CellctlError, ValueError):
     """An image that cannot be what the configuration says it is."""
 
 

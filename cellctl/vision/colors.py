@@ -22,6 +22,7 @@ import numpy as np
 import yaml
 
 from cellctl.config import Recipe
+from cellctl.errors import CellctlError
 
 REF_GREY = 90.0  # low enough that a white wire on the table keeps headroom below 255
 SHEATH = "sheath"
@@ -44,7 +45,7 @@ class ColorRef:
         return (np.clip(lo, 0, 255).astype(np.uint8), np.clip(hi, 0, 255).astype(np.uint8))
 
 
-class ColorTableError(ValueError):
+class ColorTableError(CellctlError, ValueError):
     pass
 
 

@@ -150,3 +150,30 @@ class TipEstimator:
                 ov[0], ov[1] = v[0], v[1]
             op[0], op[1] = p[0] + v[0] * dt, p[1] + v[1] * dt
         return self.out_pos, self.out_vel
+
+    # ---- across processes: the vision process filters, the control loop predicts ----
+    def export_state(self, pos: list, vel: list, t_meas: list, t_seen: list) -> tuple:
+        """Fill flat lists (2N, 2N, N, N) with the filter state; returns
+        (carrier, offset_x, offset_y, offset_ok) of the carried-wire mode."""
+        for i in range(self.n):
+            pos[2 * i], pos[2 * i + 1] = self.pos[i]
+            vel[2 * i], vel[2 * i + 1] = self.vel[i]
+            t_meas[i] = max(self.t_meas[i], -1e9)
+            t_seen[i] = max(self.t_seen[i], -1e9)
+        carrier = -1 if self.carrier is None else self.carrier
+        return carrier, self.offset[0], self.offset[1], 1.0 if self._offset_ok else 0.0
+
+    def load_state(self, pos, vel, t_meas, t_seen, carrier: int, offset_x: float,
+                   offset_y: float, offset_ok: bool) -> None:
+        """Take the filter state another estimator exported. The carried-wire offset
+        is used only while both sides agree on the carrier (at a hand-over the other
+        side has not filtered the new one yet)."""
+        for i in range(self.n):
+            p, v = self.pos[i], self.vel[i]
+            p[0], p[1] = pos[2 * i], pos[2 * i + 1]
+            v[0], v[1] = vel[2 * i], vel[2 * i + 1]
+            self.t_meas[i] = t_meas[i]
+            self.t_seen[i] = t_seen[i]
+        mine = -1 if self.carrier is None else self.carrier
+        self._offset_ok = bool(offset_ok) and carrier == mine
+        self.offset[0], self.offset[1] = offset_x, offset_y

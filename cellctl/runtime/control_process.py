@@ -1,0 +1,357 @@
+"""The control process: the 1 kHz loop on absolute deadlines, and nothing else.
+
+Per tick: wake at the deadline → a new command? (one integer comparison) →
+`ControlLoop.tick` (read → controller → write) → state into shared memory → at
+each camera exposure instant of the simulated cell, its geometry for the vision
+process. Between cables (the simulated conveyor brings a new one) the schedule is
+paused and re-anchored: building the new world is not a missed deadline.
+
+The loop never logs, never waits on a lock and does no I/O but its drivers'; the
+few messages it has (real-time set-up refused) are printed before it starts.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import sys
+import threading
+import time
+
+import numpy as np
+
+from cellctl.config import CellConfig, load_config
+from cellctl.control import Decision, TwoLevelController
+from cellctl.runtime.channels import (
+    CYCLE_FIELDS,
+    OUTCOMES,
+    Channels,
+    Command,
+    CommandReader,
+    EventKind,
+)
+from cellctl.runtime.faults import FAULT_CODE, Fault
+from cellctl.runtime.loop import PHASE_CODE, ControlLoop
+from cellctl.runtime.recorder import COLUMNS
+from cellctl.runtime.rt import Deadlines, make_realtime
+from cellctl.runtime.supervision import Mode
+from cellctl.runtime.wires import SharedWires
+from cellctl.vision.estimator import TipEstimator
+from drivers.base import MotionFault
+
+_DECISION_EVENT = {Decision.GRASPED: EventKind.GRASPED, Decision.LOST_GRIP: EventKind.LOST_GRIP,
+                   Decision.SEATED: EventKind.SEATED, Decision.ESCAPED: EventKind.ESCAPED,
+                   Decision.REALIGN: EventKind.REALIGN, Decision.HOME: EventKind.HOME,
+                   Decision.FAULT: EventKind.FAULT,
+                   Decision.CLOSE_GRIPPER: EventKind.CLOSE_GRIPPER}
+
+
+class CableBook:
+    """What the control process counts for the cable in work."""
+
+    def __init__(self) -> None:
+        self.cable_id = 0
+        self.seed = 0
+        self.active = False
+        self.regrasps = 0
+        self.realigns = 0
+        self.late0 = 0
+        self.frames0 = 0
+
+
+class ControlProcess:
+    def __init__(self, cfg: CellConfig, ch: Channels, scenario: str, recipe_name: str | None):
+        from cellctl.simrun import build_sim_loop
+        from sim_backend.cell import SimCell
+
+        self.cfg = cfg
+        self.ch = ch
+        recipe = cfg.load_recipe(recipe_name)
+        self.recipe = recipe
+        self.n = len(recipe.wires)
+        self.period = 1.0 / cfg.loop.rate_hz
+        if abs(cfg.sim.timestep_s - self.period) > 1e-12:
+            raise ValueError(f"sim.timestep_s ({cfg.sim.timestep_s}) must equal the loop "
+                             f"period 1/loop.rate_hz ({self.period}) on the simulated cell")
+        self.cell = SimCell(cfg, recipe, scenario)
+        self.cell.load(0)   # an empty fixture would do; the arm needs a world to stand in
+        self.ctrl = TwoLevelController.from_config(cfg, recipe)
+        est = TipEstimator(self.n, 1.0 / cfg.camera.fps)
+        self.wires = SharedWires(ch.vision, est)
+        self.loop: ControlLoop = build_sim_loop(cfg, self.ctrl, self.cell, self.wires)
+        self.loop.sup.hold_here(self.cell.world.data.qpos[0:3].tolist())
+        self.cmds = CommandReader(ch.cmd_control)
+        self.book = CableBook()
+        self.t = 0.0
+        self.frame_period = 1.0 / cfg.camera.fps
+        self.next_frame_t = 0.0
+        self.frame_k = 0
+        self.max_time_s = cfg.sim.max_time_s
+        self.stop_flag = False
+        self.exit_after_stop = False
+        self.suspended = False
+        self.late_1ms = 0
+        self.fault_seq = 0
+        self._state_off = ch.state.layout.offset("tick")
+        self._hog_until = 0.0
+        tm = ch.timing
+        self._late_hist = tm.field("late_hist")
+        self._comp_hist = tm.field("compute_hist")
+        self._per_hist = tm.field("period_hist")
+        self._tmax = tm.field("max_late_us")
+        self._cmax = tm.field("max_compute_us")
+        self._pmax = tm.field("max_period_us")
+        self._tticks = tm.field("ticks")
+        self._ppid = os.getppid()
+
+    # ---- commands -----------------------------------------------------------------
+    def handle(self, cid: int, kind: Command, arg: float, deadlines: Deadlines) -> None:
+        loop = self.loop
+        if kind is Command.START_CABLE:
+            if loop.mode is Mode.IDLE and not self.book.active:
+                self._start_cable(int(arg))
+                deadlines.reanchor()
+        elif kind is Command.STOP:
+            name = _fault_name(int(arg)) or "stop_requested"
+            loop.request_stop(self.t, name)
+            self._end_cable_if_active("stopped", loop.fault)
+        elif kind is Command.RESET:
+            loop.reset(self.cell.world.data.qpos[0:3].tolist())
+        elif kind is Command.SHUTDOWN:
+            loop.request_stop(self.t)
+            self._end_cable_if_active("stopped", loop.fault)
+            self.exit_after_stop = True
+        elif kind is Command.INJECT:
+            loop.motion.inject(MotionFault(int(arg)))
+        elif kind is Command.HOG:
+            self._hog(arg)
+        elif kind is Command.SUSPEND:
+            self.suspended = True
+        elif kind is Command.RESUME:
+            self.suspended = False
+            deadlines.reanchor()
+        self.ch.state.put(self.ch.state.layout.offset("cmd_ack"), (float(cid),))
+
+    def _hog(self, seconds: float) -> None:
+        """A CPU hog inside this process (fault-injection test): a thread that holds
+        the interpreter, as a runaway library call would."""
+        until = time.monotonic() + seconds
+
+        def spin() -> None:
+            x = 0
+            while time.monotonic() < until:
+                for _ in range(200_000):
+                    x += 1
+
+        threading.Thread(target=spin, daemon=True).start()
+
+    def _start_cable(self, seed: int) -> None:
+        self.cell.load(seed)
+        self.loop.sup.hold_here(self.cell.world.data.qpos[0:3].tolist())
+        self.book.cable_id += 1
+        self.book.seed = seed
+        self.book.active = True
+        self.book.regrasps = self.book.realigns = 0
+        self.book.late0 = self.late_1ms
+        self.book.frames0 = self.wires.frames
+        self.t = 0.0
+        self.next_frame_t = 0.0
+        self.wires.cable_id = float(self.book.cable_id)
+        self.loop.begin_cable(0.0)
+        self._publish_world(force=True)
+
+    # ---- bookkeeping after a tick ---------------------------------------------------
+    def after_tick(self, decision) -> None:
+        loop, book = self.loop, self.book
+        if decision is not None:
+            kind, wire = decision
+            self.ch.events.append((book.cable_id, self.t, float(_DECISION_EVENT[kind]),
+                                   -1.0 if wire is None else float(wire)))
+            if kind is Decision.LOST_GRIP:
+                book.regrasps += 1
+            elif kind is Decision.ESCAPED:
+                book.realigns += 1
+            elif kind is Decision.HOME and book.active and all(self.ctrl.seated):
+                self._finish("done", None)
+        if loop.new_fault is not None:
+            self._publish_fault(loop.new_fault)
+            if loop.new_fault.is_cable_fault and book.active:
+                self._finish("rejected", loop.new_fault)
+            elif book.active:
+                self._finish("stopped", loop.new_fault)
+        if book.active and self.t >= self.max_time_s:
+            f = Fault("timeout", self.t)
+            loop.cable_fault = f
+            loop.end_cable(self.cell.world.data.qpos[0:3].tolist())
+            self._publish_fault(f)
+            self._finish("rejected", f)
+
+    def _end_cable_if_active(self, outcome: str, fault: Fault | None) -> None:
+        if self.book.active:
+            self._finish(outcome, fault)
+
+    def _finish(self, outcome: str, fault: Fault | None) -> None:
+        book = self.book
+        book.active = False
+        if outcome == "done":
+            self.loop.end_cable(self.cell.world.data.qpos[0:3].tolist())
+        code, arg = fault.encode() if fault is not None else (0.0, -1.0)
+        truth = sum(self.cell.world.seated())
+        row = {"cable_id": book.cable_id, "seed": book.seed,
+               "outcome": OUTCOMES.index(outcome),
+               "cycle_time_s": self.t if outcome == "done" else math.nan,
+               "regrasps": book.regrasps, "realigns": book.realigns, "fault_code": code,
+               "fault_arg": arg, "t_end_s": self.t, "seated_truth": truth, "n_wires": self.n,
+               "late_1ms": self.late_1ms - book.late0,
+               "vision_frames": self.wires.frames - book.frames0}
+        self.ch.cycles.append([float(row[k]) for k in CYCLE_FIELDS])
+
+    def _publish_fault(self, fault: Fault) -> None:
+        """The flight recorder into shared memory first, then the fault that names it."""
+        if fault.recorder is not None:
+            rec = fault.recorder
+            raw = np.column_stack([rec[c] for c in COLUMNS]).ravel()
+            blk = self.ch.recorder
+            blk.begin()
+            blk.field("rows")[:len(raw)] = raw
+            blk.field("count")[0] = len(rec)
+            blk.end()
+        code, arg = fault.encode()
+        self.fault_seq += 1
+        st = self.ch.state
+        st.put(st.layout.offset("fault_code"), (code, arg, fault.t_s, float(self.fault_seq)))
+
+    # ---- publishing ---------------------------------------------------------------
+    def publish_state(self, late_s: float, compute_us: float) -> None:
+        loop, out, book = self.loop, self.ctrl.out, self.book
+        q = self.cell.world.data.qpos
+        qd = self.cell.world.data.qvel
+        tau = loop.tau_nm
+        x, xo = out.x_px, out.xo_px
+        self.ch.state.put(self._state_off, (
+            float(loop.ticks), self.t, time.monotonic(), float(book.cable_id), float(book.seed),
+            float(int(loop.mode)), float(PHASE_CODE[out.phase]),
+            -1.0 if out.target is None else float(out.target), 1.0 if loop.grip else 0.0,
+            q[0], q[1], q[2], qd[0], qd[1], qd[2], tau[0], tau[1], tau[2],
+            x[0], x[1], xo[0], xo[1], out.V, late_s * 1e6, compute_us,
+            float(self.late_1ms), float(loop.sup.missed_in_row)))
+
+    def _publish_world(self, force: bool = False) -> None:
+        """The simulated cell as the camera exposes it, once per frame period."""
+        if not force and self.t + 1e-9 < self.next_frame_t:
+            return
+        self.next_frame_t = (math.floor(self.t / self.frame_period + 1e-9) + 1) * self.frame_period
+        self.frame_k += 1
+        w = self.cell.world
+        ctrl, out = self.ctrl, self.ctrl.out
+        held = ctrl.held_wire if w.gripper_closed else None
+        carried = ctrl.carried_wire
+        pts = np.concatenate([w.wire_points_xy(i).ravel() for i in range(self.n)])
+        vals = [self.t, float(self.book.cable_id), float(self.book.seed), float(self.frame_k),
+                *w.tool_px().tolist(), 1.0 if w.gripper_closed else 0.0,
+                -1.0 if held is None else float(held), -1.0 if carried is None else float(carried),
+                *out.x_px, *out.xd_px_s, *[float(s) for s in ctrl.seated],
+                *[float(k) for k in ctrl.wires_known], *w.tips_px().ravel().tolist()]
+        blk = self.ch.world
+        blk.begin()
+        blk.data[:len(vals)] = vals
+        off = blk.layout.offset("points_m")
+        blk.data[off:off + len(pts)] = pts
+        blk.end()
+
+    def _timing(self, late_us: float, compute_us: float, period_us: float) -> None:
+        b = len(self._late_hist) - 1
+        self._late_hist[min(int(late_us), b)] += 1
+        self._comp_hist[min(int(compute_us), b)] += 1
+        self._per_hist[min(int(period_us), b)] += 1
+        if late_us > self._tmax[0]:
+            self._tmax[0] = late_us
+        if compute_us > self._cmax[0]:
+            self._cmax[0] = compute_us
+        if period_us > self._pmax[0]:
+            self._pmax[0] = period_us
+        self._tticks[0] += 1
+
+    # ---- the loop -----------------------------------------------------------------
+    def run(self, rt_report) -> int:
+        st = self.ch.state
+        st.put(st.layout.offset("rt_fifo"), (1.0 if rt_report.fifo else 0.0,
+                                             1.0 if rt_report.memory_locked else 0.0,
+                                             -1.0 if rt_report.cpu is None else rt_report.cpu))
+        st.put(st.layout.offset("pid"), (float(os.getpid()),))
+        dl = Deadlines(self.period, self.cfg.loop.spin_us * 1e-6)
+        self._publish_world(force=True)
+        self.publish_state(0.0, 0.0)
+        st.put(st.layout.offset("ready"), (1.0,))
+        mono = time.monotonic
+        poll = self.cmds.poll
+        loop = self.loop
+        prev_wake = mono()
+        check_parent = 0
+        while True:
+            if self.suspended:
+                time.sleep(0.005)
+                cmd = poll()
+                if cmd is not None:
+                    self.handle(*cmd, dl)
+                prev_wake = mono()
+                continue
+            late = dl.wait()
+            wake = mono()
+            period_us = (wake - prev_wake) * 1e6
+            prev_wake = wake
+            cmd = poll()
+            if cmd is not None:
+                self.handle(*cmd, dl)
+            if self.stop_flag:
+                self.stop_flag = False
+                loop.request_stop(self.t)
+                self._end_cable_if_active("stopped", loop.fault)
+                self.exit_after_stop = True
+            decision = loop.tick(self.t, late)
+            self.after_tick(decision)
+            if late > 1e-3:
+                self.late_1ms += 1
+            self.t += self.period
+            self._publish_world()
+            compute_us = (mono() - wake) * 1e6
+            loop.compute_us = compute_us
+            self.publish_state(late, compute_us)
+            self._timing(late * 1e6, compute_us, period_us)
+            if self.exit_after_stop and loop.mode is Mode.STOPPED:
+                return 0
+            check_parent += 1
+            if check_parent >= 50:
+                check_parent = 0
+                if os.getppid() != self._ppid:   # the service died: stop, then exit
+                    self.stop_flag = True
+
+
+def _fault_name(code: int) -> str | None:
+    for name, c in FAULT_CODE.items():
+        if c == code:
+            return name
+    return None
+
+
+def main(config_path: str | None, prefix: str, scenario: str, recipe: str | None,
+         environ: dict[str, str] | None = None) -> int:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)   # the service decides on Ctrl-C
+    cfg = load_config(config_path, environ)
+    n = len(cfg.load_recipe(recipe).wires)
+    ch = Channels(prefix, n, cfg.sim.wire.segments + 1, int(cfg.loop.recorder_s *
+                                                            cfg.loop.rate_hz))
+    proc = ControlProcess(cfg, ch, scenario, recipe)
+
+    def on_term(_sig, _frm) -> None:
+        proc.stop_flag = True
+
+    signal.signal(signal.SIGTERM, on_term)
+    rep = make_realtime(cfg.loop.sched_fifo_priority, cfg.loop.cpu)
+    for w in rep.warnings:
+        print(f"cellctl control: warning: {w}", file=sys.stderr, flush=True)
+    try:
+        return proc.run(rep)
+    finally:
+        ch.close()

@@ -1,0 +1,101 @@
+"""Real-time set-up of the control process and its absolute-deadline clock.
+
+`make_realtime()` asks for what DESIGN.md 4 lists — SCHED_FIFO at the configured
+priority, one CPU, locked memory, the smallest timer slack, the garbage collector
+frozen — and reports what it got: where the kernel refuses (no root, no
+CAP_SYS_NICE, a container), the service runs on and says so in a warning.
+
+`Deadlines` wakes at t0 + k·period: `time.sleep` (clock_nanosleep on Linux) to
+`spin_s` before the deadline, then a busy-wait on the monotonic clock, so the
+kernel's wake-up latency is absorbed by the spin rather than added to the tick.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import gc
+import os
+import time
+from dataclasses import dataclass, field
+
+PR_SET_TIMERSLACK = 29
+MCL_CURRENT, MCL_FUTURE = 1, 2
+
+
+@dataclass
+class RealtimeReport:
+    fifo: bool = False
+    priority: int = 0
+    cpu: int | None = None
+    memory_locked: bool = False
+    timer_slack_ns: int | None = None
+    warnings: list[str] = field(default_factory=list)
+
+
+def _libc():
+    return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+
+
+def make_realtime(priority: int, cpu: int | None) -> RealtimeReport:
+    rep = RealtimeReport()
+    ncpu = os.cpu_count() or 1
+    want_cpu = (ncpu - 1) if cpu is None else cpu
+    try:
+        os.sched_setaffinity(0, {want_cpu})
+        rep.cpu = want_cpu
+    except (OSError, ValueError) as e:
+        rep.warnings.append(f"CPU affinity to core {want_cpu} refused: {e}")
+    if priority > 0:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+            rep.fifo, rep.priority = True, priority
+        except (OSError, AttributeError) as e:
+            rep.warnings.append(f"SCHED_FIFO priority {priority} refused ({e}); running "
+                                "under the normal scheduler: expect more jitter")
+    libc = _libc()
+    if libc.mlockall(MCL_CURRENT | MCL_FUTURE) == 0:
+        rep.memory_locked = True
+    else:
+        rep.warnings.append(f"mlockall refused ({os.strerror(ctypes.get_errno())}): "
+                            "page faults may delay ticks")
+    if libc.prctl(PR_SET_TIMERSLACK, 1, 0, 0, 0) == 0:
+        rep.timer_slack_ns = 1
+    gc.collect()
+    gc.freeze()      # what exists now is never scanned again
+    gc.disable()     # the loop allocates little; the service collects between cables
+    return rep
+
+
+class Deadlines:
+    def __init__(self, period_s: float, spin_s: float):
+        self.period = period_s
+        self.spin = spin_s
+        self.k = 0
+        self.t0 = time.monotonic()
+        self.reanchors = 0
+
+    def reanchor(self) -> None:
+        """Start the schedule afresh from now (after a pause that is not a miss)."""
+        self.t0 = time.monotonic() - self.k * self.period
+        self.reanchors += 1
+
+    def wait(self) -> float:
+        """Sleep and spin to the next deadline; returns how late we woke (s)."""
+        deadline = self.t0 + self.k * self.period
+        self.k += 1
+        now = time.monotonic()
+        ahead = deadline - now - self.spin
+        if ahead > 0:
+            time.sleep(ahead)
+        mono = time.monotonic
+        while True:
+            now = mono()
+            if now >= deadline:
+                break
+        late = now - deadline
+        if late > 5 * self.period:
+            # Far behind (a stall): do not run a burst of catch-up ticks.
+            self.t0 += late
+            self.reanchors += 1
+        return late

@@ -1,0 +1,326 @@
+"""`cellctl run`: the service process that starts the control and vision processes,
+runs production cable after cable, and stops the cell cleanly.
+
+It talks to its children only through shared memory (cellctl.runtime.channels) and
+watches them: a child that exits is seen within `WATCH_S` and stops the cell with
+a named fault. SIGTERM or SIGINT: nothing new is started, the arm is brought to a
+controlled stop (torque ramped to zero, drives disabled), and the service exits 0.
+Every cable and every fault is one structured (JSON) line on stdout; a fault's
+flight recorder (the last `loop.recorder_s` of cycles) is written beside it.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import os
+import random
+import signal
+import sys
+import time
+from dataclasses import dataclass, field
+from multiprocessing.connection import wait
+from pathlib import Path
+
+import numpy as np
+
+from cellctl.config import CellConfig, load_config
+from cellctl.errors import CellctlError
+from cellctl.runtime.channels import (
+    CYCLE_FIELDS,
+    OUTCOMES,
+    Channels,
+    Command,
+    CommandSender,
+    state_layout,
+)
+from cellctl.runtime.faults import FAULT_CODE, Fault
+from cellctl.runtime.recorder import COLUMNS, to_structured
+from cellctl.runtime.supervision import Mode
+
+WATCH_S = 0.02          # how often the children are looked at (≤ 100 ms to detect)
+START_TIMEOUT_S = 60.0
+
+
+class ServiceError(CellctlError):
+    """The service could not start or lost a process."""
+
+
+@dataclass
+class CableRecord:
+    cable_id: int
+    seed: int
+    outcome: str                     # done | rejected | stopped
+    cycle_time_s: float | None
+    regrasps: int
+    realigns: int
+    fault: str | None
+    seated_truth: int
+    n_wires: int
+    late_1ms: int
+
+    def as_json(self) -> dict:
+        return {"event": "cable", **self.__dict__}
+
+
+@dataclass
+class ServiceFault:
+    fault: Fault
+    recorder_file: str | None = None
+
+    def as_json(self) -> dict:
+        return {"event": "fault", "fault": self.fault.label, "t_s": round(self.fault.t_s, 4),
+                "meaning": self.fault.meaning, "recorder_file": self.recorder_file}
+
+
+@dataclass
+class ServiceOptions:
+    config_path: str | None = None
+    cables: int | None = None
+    first_seed: int | None = None
+    data_dir: str = "cellctl-data"
+    environ: dict[str, str] | None = None
+    log: object = field(default=None)   # callable(dict) for each structured line
+
+
+def _child(target: str, *args) -> None:
+    from importlib import import_module
+
+    module, _, fn = target.partition(":")
+    sys.exit(getattr(import_module(module), fn)(*args))
+
+
+class CellService:
+    def __init__(self, opts: ServiceOptions):
+        self.opts = opts
+        self.cfg: CellConfig = load_config(opts.config_path, opts.environ)
+        self.recipe = self.cfg.load_recipe()
+        self.n = len(self.recipe.wires)
+        self.scenario = self.cfg.sim.scenario
+        self.prefix = Channels.new_prefix()
+        self.ch: Channels | None = None
+        self.procs: dict[str, mp.process.BaseProcess] = {}
+        self.records: list[CableRecord] = []
+        self.faults: list[ServiceFault] = []
+        self.stop_requested = False
+        self._state = np.zeros(state_layout(self.n).size)
+        self._fault_seq = 0
+        self.log = opts.log or (lambda d: print(json.dumps(d), flush=True))
+        seed0 = opts.first_seed
+        self.first_seed = seed0 if seed0 is not None else random.randrange(1, 2**31)
+        self.next_seed = self.first_seed
+
+    # ---- start / stop -------------------------------------------------------------
+    def start(self) -> None:
+        cfg = self.cfg
+        self.ch = Channels(self.prefix, self.n, cfg.sim.wire.segments + 1,
+                           int(cfg.loop.recorder_s * cfg.loop.rate_hz), create=True)
+        self.cmd_control = CommandSender(self.ch.cmd_control)
+        self.cmd_vision = CommandSender(self.ch.cmd_vision)
+        ctx = mp.get_context("spawn")
+        env = self.opts.environ
+        args = (self.opts.config_path, self.prefix, self.scenario, None, env)
+        for name, target in (("vision", "cellctl.runtime.vision_process:main"),
+                             ("control", "cellctl.runtime.control_process:main")):
+            p = ctx.Process(target=_child, args=(target, *args), name=f"cellctl-{name}",
+                            daemon=False)
+            p.start()
+            self.procs[name] = p
+        t0 = time.monotonic()
+        while self._read_state()[self._off("ready")] < 0.5:
+            dead = [n for n, p in self.procs.items() if not p.is_alive()]
+            if dead:
+                raise ServiceError(f"the {dead[0]} process exited while starting "
+                                   f"(exit code {self.procs[dead[0]].exitcode})")
+            if time.monotonic() - t0 > START_TIMEOUT_S:
+                raise ServiceError("the control process did not become ready in "
+                                   f"{START_TIMEOUT_S:.0f} s")
+            time.sleep(0.02)
+        self.log({"event": "started", "control_pid": self.procs["control"].pid,
+                  "vision_pid": self.procs["vision"].pid, "first_seed": self.first_seed,
+                  "sched_fifo": bool(self.state("rt_fifo")),
+                  "memory_locked": bool(self.state("rt_locked")),
+                  "cpu": int(self.state("rt_cpu")), "scenario": self.scenario,
+                  "vision": self.cfg.sim.service_vision})
+
+    def shutdown(self, timeout_s: float = 1.5) -> None:
+        """Controlled stop, then both children exit; bounded in time."""
+        ctl = self.procs.get("control")
+        if ctl is not None and ctl.is_alive():
+            self.cmd_control.send(Command.SHUTDOWN)
+        vis = self.procs.get("vision")
+        deadline = time.monotonic() + timeout_s
+        if ctl is not None:
+            ctl.join(max(0.0, deadline - time.monotonic()))
+        if vis is not None and vis.is_alive():
+            self.cmd_vision.send(Command.SHUTDOWN)
+            vis.join(max(0.05, deadline - time.monotonic()))
+        for p in self.procs.values():
+            if p.is_alive():
+                p.terminate()
+                p.join(0.5)
+            if p.is_alive():
+                p.kill()
+                p.join(0.5)
+        self._collect()
+        if self.ch is not None:
+            self.ch.close()
+            self.ch = None
+
+    # ---- shared state -------------------------------------------------------------
+    def _off(self, name: str) -> int:
+        return self.ch.state.layout.offset(name)
+
+    def _read_state(self) -> np.ndarray:
+        self.ch.state.read_wait(self._state)
+        return self._state
+
+    def state(self, name: str) -> float:
+        return float(self._read_state()[self._off(name)])
+
+    def mode(self) -> Mode:
+        return Mode(int(self.state("mode")))
+
+    def send(self, kind: Command, arg: float = 0.0, to: str = "control",
+             wait_s: float = 2.0) -> None:
+        """A command, waited for until the child has acked it (control only)."""
+        sender = self.cmd_control if to == "control" else self.cmd_vision
+        cid = sender.send(kind, arg)
+        if to != "control":
+            return
+        t0 = time.monotonic()
+        while self.state("cmd_ack") < cid:
+            if time.monotonic() - t0 > wait_s or not self.procs["control"].is_alive():
+                raise ServiceError(f"the control process did not take {kind.name}")
+            time.sleep(0.002)
+
+    # ---- production -------------------------------------------------------------
+    def start_cable(self) -> int:
+        seed = self.next_seed
+        self.next_seed += 1
+        self.send(Command.START_CABLE, seed)
+        return seed
+
+    def watch(self, timeout_s: float) -> str | None:
+        """Wait up to timeout_s for the children; the name of one that died, if any."""
+        sentinels = {p.sentinel: n for n, p in self.procs.items()}
+        ready = wait(list(sentinels), timeout=timeout_s)
+        return sentinels[ready[0]] if ready else None
+
+    def _collect(self) -> tuple[list[CableRecord], list[ServiceFault]]:
+        """New cable records and faults from shared memory."""
+        if self.ch is None:
+            return [], []
+        new_rec = []
+        for row in self.ch.cycles.read_new():
+            d = dict(zip(CYCLE_FIELDS, row.tolist(), strict=True))
+            f = Fault.decode(d["fault_code"], d["fault_arg"], d["t_end_s"])
+            ct = d["cycle_time_s"]
+            rec = CableRecord(int(d["cable_id"]), int(d["seed"]), OUTCOMES[int(d["outcome"])],
+                              None if ct != ct else round(ct, 3), int(d["regrasps"]),
+                              int(d["realigns"]), f.label if f else None,
+                              int(d["seated_truth"]), int(d["n_wires"]), int(d["late_1ms"]))
+            self.records.append(rec)
+            new_rec.append(rec)
+            self.log(rec.as_json())
+        new_f = []
+        st = self._read_state()
+        seq = int(st[self._off("fault_seq")])
+        if seq != self._fault_seq:
+            self._fault_seq = seq
+            f = Fault.decode(st[self._off("fault_code")], st[self._off("fault_arg")],
+                             st[self._off("fault_t")])
+            if f is not None:
+                sf = ServiceFault(f, self._save_recorder(f))
+                self.faults.append(sf)
+                new_f.append(sf)
+                self.log(sf.as_json())
+        return new_rec, new_f
+
+    def recorder(self) -> np.ndarray:
+        """The flight recorder the control process copied out at its last fault."""
+        blk = self.ch.recorder
+        buf = np.zeros(blk.layout.size)
+        blk.read_wait(buf)
+        k = int(buf[0])
+        raw = buf[1:1 + k * len(COLUMNS)].reshape(k, len(COLUMNS))
+        return to_structured(raw)
+
+    def _save_recorder(self, f: Fault) -> str | None:
+        try:
+            d = Path(self.opts.data_dir) / "faults"
+            d.mkdir(parents=True, exist_ok=True)
+            path = d / f"{time.strftime('%Y%m%dT%H%M%S')}_{f.label.replace(':', '_')}.npz"
+            rec = self.recorder()
+            f.recorder = rec
+            np.savez_compressed(path, recorder=rec, fault=f.label, t_s=f.t_s)
+            return str(path)
+        except OSError as e:
+            self.log({"event": "warning", "message": f"flight recorder not saved: {e}"})
+            return None
+
+    def produce(self) -> int:
+        """Cable after cable until `cables` are done, a stop, or a cell fault.
+        Returns the exit code: 0 after a requested stop or the last cable."""
+        target = self.opts.cables
+        started = 0
+        cable_open = False
+        while True:
+            if self.stop_requested:
+                return 0
+            if not cable_open:
+                if target is not None and started >= target:
+                    return 0
+                self.start_cable()
+                started += 1
+                cable_open = True
+            dead = self.watch(WATCH_S)
+            if dead is not None:
+                return self._child_died(dead)
+            recs, faults = self._collect()
+            if recs:
+                cable_open = False
+            if any(not sf.fault.is_cable_fault for sf in faults):
+                return 1
+
+    def _child_died(self, name: str) -> int:
+        code = self.procs[name].exitcode
+        fname = f"{name}_process_died"
+        if name == "vision" and self.procs["control"].is_alive():
+            self.send(Command.STOP, FAULT_CODE[fname])
+            t0 = time.monotonic()
+            while self.mode() is not Mode.STOPPED and time.monotonic() - t0 < 2.0:
+                time.sleep(0.005)
+            self._collect()
+        else:
+            f = Fault(fname, time.monotonic(), detail=f"exit code {code}")
+            sf = ServiceFault(f)
+            self.faults.append(sf)
+            self.log(sf.as_json())
+        return 1
+
+
+def run_service(opts: ServiceOptions) -> int:
+    svc = CellService(opts)
+
+    def on_signal(_sig, _frm) -> None:
+        svc.stop_requested = True
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        svc.start()
+        rc = svc.produce()
+        return rc
+    except ServiceError as e:
+        print(f"cellctl run: {e}", file=sys.stderr)
+        return 1
+    finally:
+        svc.shutdown()
+        done = sum(r.outcome == "done" for r in svc.records)
+        svc.log({"event": "stopped", "cables": len(svc.records), "done": done,
+                 "faults": [sf.fault.label for sf in svc.faults]})
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+__all__ = ["CellService", "ServiceOptions", "os", "run_service"]

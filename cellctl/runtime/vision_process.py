@@ -1,0 +1,193 @@
+"""The vision process: camera `latest()` → detector → estimator → shared memory.
+
+On the simulated cell the control process publishes the world's geometry at each
+exposure instant; this process renders the frame from it (the `sim` camera driver
+over a WorldView), detects the tips, and hands them to its TipEstimator when the
+camera's latency has passed on the cell's clock — as the camera would deliver them.
+The estimator's state (positions, velocities, capture times, the carried wire's
+offset) is then published; the control loop predicts from it at its own ticks.
+Camera faults of the cable's scenario (frames dropped, late, a wire hidden) act
+here. `sim.service_vision: truth` skips rendering and takes the projected tips.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+import signal
+import time
+
+import numpy as np
+
+from cellctl.config import CellConfig, load_config
+from cellctl.runtime.channels import Channels, Command, CommandReader
+from cellctl.vision.estimator import TipEstimator
+
+
+class VisionProcess:
+    def __init__(self, cfg: CellConfig, ch: Channels, scenario: str, recipe_name: str | None):
+        self.cfg = cfg
+        self.ch = ch
+        self.recipe = cfg.load_recipe(recipe_name)
+        self.scenario = scenario
+        self.n = len(self.recipe.wires)
+        self.ppw = cfg.sim.wire.segments + 1
+        self.mode = cfg.sim.service_vision
+        self.est = TipEstimator(self.n, 1.0 / cfg.camera.fps)
+        self.cmds = CommandReader(ch.cmd_vision)
+        from sim_backend.world_view import WorldView
+
+        self.view = WorldView(self.n, self.ppw)
+        self.cable_id = -1
+        self.camera = None
+        self.detector = None
+        self.faults: list = []
+        self.pending: collections.deque = collections.deque()
+        self.frozen = False
+        self.poison = False
+        self.rng = np.random.default_rng(0)
+        self.frames = 0
+        self._wbuf = np.zeros(ch.world.layout.size)
+        self._wversion = -1
+        lay = ch.world.layout
+        self._w = {k: lay.slots[k] for k in lay.slots}
+        self._t_off = ch.state.layout.offset("t_s")
+        self._pos = [0.0] * (2 * self.n)
+        self._vel = [0.0] * (2 * self.n)
+        self._tm = [0.0] * self.n
+        self._ts = [0.0] * self.n
+
+    def _wv(self, name: str) -> np.ndarray:
+        off, size = self._w[name]
+        return self._wbuf[off:off + size]
+
+    # ---- per cable ----------------------------------------------------------------
+    def _new_cable(self, cable_id: int, seed: int) -> None:
+        from cellctl.simrun import sim_detector
+        from drivers.camera_sim import SimCamera
+        from sim_backend.render import CameraRenderer
+        from sim_backend.scenarios import build
+
+        sc = build(self.scenario, self.cfg, self.recipe, seed)
+        self.faults = sc.camera_faults
+        self.est.reset()
+        self.pending.clear()
+        self.rng = np.random.default_rng([seed, 0xCA3E7A])
+        if self.mode == "pipeline":
+            renderer = CameraRenderer(self.cfg, self.recipe, sc.layout, seed=seed)
+            self.detector = sim_detector(self.cfg, self.recipe, renderer)
+            self.camera = SimCamera(world=self.view, renderer=renderer, fps=self.cfg.camera.fps)
+            self.camera.configure()
+            self.camera.activate()
+        self.cable_id = cable_id
+
+    # ---- per frame --------------------------------------------------------------
+    def _frame(self) -> None:
+        from cellctl.vision.pipeline import measurements
+
+        v = self.view
+        t_cap = v.t
+        if self.frozen:
+            return
+        latency = self.cfg.camera.latency_s + self.rng.uniform(
+            -self.cfg.sim.camera_latency_jitter_s, self.cfg.sim.camera_latency_jitter_s)
+        if any(f.kind == "drop" and f.active(t_cap) for f in self.faults):
+            return
+        if self.mode == "pipeline":
+            frame = self.camera.latest()
+            predicted, _ = self.est.predict(t_cap)
+            held = int(self._wv("held")[0])
+            tips = self.detector.detect(frame.image, predicted=predicted,
+                                        gripper_px=tuple(self._wv("gripper_px")),
+                                        held=None if held < 0 else held)
+            seated = self._wv("seated") > 0.5
+            known = self._wv("known") > 0.5
+            strict = [bool(s or k) for s, k in zip(seated, known, strict=True)]
+            tips = np.array(measurements(tips, self.cfg.vision.min_confidence, strict), float)
+        else:
+            truth = self._wv("tips_px").reshape(self.n, 2)
+            tips = truth + self.rng.normal(0.0, self.cfg.sim.camera_noise_px, truth.shape)
+        for f in self.faults:
+            if f.active(t_cap):
+                if f.kind == "late":
+                    latency += f.extra_latency_s
+                elif f.kind == "hide" and f.wire is not None:
+                    tips[f.wire] = math.nan
+        g, gv = self._wv("gripper_px"), self._wv("gripper_vel")
+        carrier = int(self._wv("carrier")[0])
+        item = [t_cap + latency, t_cap, tips.tolist(), (float(g[0]), float(g[1]),
+                                                         float(gv[0]), float(gv[1])), carrier]
+        if self.pending and self.pending[-1][0] > item[0]:
+            item[0] = self.pending[-1][0]
+        self.pending.append(item)
+        # the gripper where the encoders put it at the exposure (carried-wire mode)
+        self.est.record_gripper(t_cap, *item[3])
+
+    def _deliver(self, now_t: float) -> None:
+        est = self.est
+        while self.pending and self.pending[0][0] <= now_t + 1e-9:
+            _due, t_cap, tips, _g, carrier = self.pending.popleft()
+            est.set_carrier(None if carrier < 0 else carrier)
+            est.update(t_cap, tips)
+            self.frames += 1
+            self._publish(t_cap)
+
+    def _publish(self, t_cap: float) -> None:
+        est = self.est
+        carrier, ox, oy, ok = est.export_state(self._pos, self._vel, self._tm, self._ts)
+        valid = [1.0 if math.isfinite(self._pos[2 * i]) else 0.0 for i in range(self.n)]
+        pos = self._pos
+        if self.poison:
+            self.poison = False
+            pos = list(pos)
+            pos[0] = math.nan
+            valid[0] = 1.0
+        vals = [float(self.frames), t_cap, float(self.cable_id), time.monotonic(),
+                float(carrier), ox, oy, ok, *pos, *self._vel, *self._tm, *self._ts, *valid]
+        self.ch.vision.put(0, vals)
+
+    # ---- the loop -----------------------------------------------------------------
+    def run(self) -> int:
+        import os
+
+        world, state = self.ch.world, self.ch.state
+        ppid, k = os.getppid(), 0
+        while True:
+            k += 1
+            if k % 200 == 0 and os.getppid() != ppid:
+                return 0          # the service is gone
+            cmd = self.cmds.poll()
+            if cmd is not None:
+                _cid, kind, arg = cmd
+                if kind is Command.SHUTDOWN:
+                    return 0
+                if kind is Command.FREEZE:
+                    self.frozen = arg > 0.5
+                elif kind is Command.POISON:
+                    self.poison = True
+            v = world.version()
+            if v != self._wversion and world.read(self._wbuf):
+                self._wversion = v
+                cid = int(self._wv("cable_id")[0])
+                if cid != self.cable_id:
+                    self._new_cable(cid, int(self._wv("seed")[0]))
+                self.view.update(self._wv("t_s")[0], self._wv("tool_px"),
+                                 self._wv("gripper_closed")[0] > 0.5, self._wv("points_m"),
+                                 self._wv("tips_px"))
+                self._frame()
+            self._deliver(float(state.data[self._t_off]))
+            time.sleep(0.0005)
+
+
+def main(config_path: str | None, prefix: str, scenario: str, recipe: str | None,
+         environ: dict[str, str] | None = None) -> int:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(SystemExit(0)))
+    cfg = load_config(config_path, environ)
+    n = len(cfg.load_recipe(recipe).wires)
+    ch = Channels(prefix, n, cfg.sim.wire.segments + 1,
+                  int(cfg.loop.recorder_s * cfg.loop.rate_hz))
+    try:
+        return VisionProcess(cfg, ch, scenario, recipe).run()
+    finally:
+        ch.close()

@@ -1,0 +1,78 @@
+"""The simulated cell behind the driver contract (DESIGN.md 5): `motion: sim` and
+`gripper: sim`, as ros2_control's mock components stand behind the real interface.
+
+The MuJoCo step is inside `SimMotion.write`: the control loop's write is what moves
+the simulated plant on by one timestep, so the loop code is the same for the
+simulated and the real cell. The gripper driver must therefore be written before
+the motion driver in a cycle (the loop does so).
+
+`inject(flags)` sets named fault flags in what `read` returns, for fault-injection
+tests and for HIL; a real drive reports them by itself.
+"""
+
+from __future__ import annotations
+
+from drivers.base import GripperDriver, GripperState, JointState, MotionDriver, MotionFault
+from drivers.errors import DriverConfigError, DriverStateError
+from sim_backend.cell import SimCell
+
+
+class SimMotion(MotionDriver):
+    def __init__(self, cell: SimCell | None = None):
+        super().__init__()
+        self.cell = cell
+        self._faults = MotionFault.NONE
+        self._state = JointState()
+
+    def on_configure(self) -> None:
+        if self.cell is None:
+            raise DriverConfigError("motion driver 'sim': needs the simulated cell "
+                                    "(created by the runtime, not from a config file)")
+
+    def on_deactivate(self) -> None:
+        if self.cell.world is not None:
+            self.cell.world.write_torque((0.0, 0.0, 0.0))
+
+    def inject(self, flags: MotionFault) -> None:
+        self._faults = MotionFault(flags)
+
+    def read(self, t: float) -> JointState:
+        w = self.cell.world
+        if w is None:
+            raise DriverStateError("motion driver 'sim': no cable loaded")
+        d = w.data
+        s = self._state
+        s.t_s = w.t
+        s.q = tuple(d.qpos[0:3].tolist())
+        s.qd = tuple(d.qvel[0:3].tolist())
+        s.tau_nm = tuple(d.actuator_force.tolist())   # as applied, after ctrlrange
+        s.faults = self._faults
+        return s
+
+    def write(self, t: float, tau_nm) -> None:
+        w = self.cell.world
+        w.write_torque(tau_nm)
+        w.step()
+
+
+class SimGripper(GripperDriver):
+    def __init__(self, cell: SimCell | None = None):
+        super().__init__()
+        self.cell = cell
+        self._state = GripperState(has_feedback=True)
+
+    def on_configure(self) -> None:
+        if self.cell is None:
+            raise DriverConfigError("gripper driver 'sim': needs the simulated cell "
+                                    "(created by the runtime, not from a config file)")
+
+    def write(self, t: float, close: bool) -> None:
+        self.cell.world.write_gripper(close)
+
+    def read(self, t: float) -> GripperState:
+        w = self.cell.world
+        s = self._state
+        s.t_s = w.t
+        s.commanded_closed = w.gripper.commanded
+        s.closed = w.gripper_closed
+        return s
