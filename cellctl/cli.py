@@ -40,8 +40,9 @@ def _cmd_bench(args) -> int:
                     scenario=args.scenario, jobs=args.jobs, vision=args.vision,
                     first_seed=args.first_seed)
     else:
-        print(f"cellctl bench {args.what}: not built yet (see the open issues)", file=sys.stderr)
-        return 2
+        from cellctl.bench import loop as b
+
+        res = b.run(args.config, duration_s=args.duration)
     print(json.dumps(res) if args.json else b.render(res))
     return 0
 
@@ -127,6 +128,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--vision", default="truth", choices=["truth", "pipeline"],
                    help="cycle: the simulator's tips, or rendered frames through the detector")
     b.add_argument("--cables", type=int, default=10, help="vision: cables (x 6 lightings)")
+    b.add_argument("--duration", type=float, default=10.0,
+                   help="loop: seconds for the Python loop, and as many for the C loop")
     b.set_defaults(func=_cmd_bench)
 
     v = sub.add_parser("vision", help="wire-tip detection in image files, colour teach-in")

@@ -200,6 +200,8 @@ class LoopConfig(_Strict):
     sched_fifo_priority: Annotated[int, Field(ge=0, le=99)] = 80  # 0: no SCHED_FIFO
     cpu: Annotated[int, Field(ge=0)] | None = None  # the control process' core; None: last
     spin_us: Annotated[float, Field(ge=0, le=2000)] = 150.0  # busy-wait before a deadline
+    # PM QoS request while the loop runs (µs; 0: no deep idle); None: leave as it is
+    cpu_dma_latency_us: Annotated[int, Field(ge=0)] | None = 0
     stop_ramp_s: Annotated[float, Field(ge=0, le=5)] = 0.2  # torque → 0 on a fault
     vision_stale_frames: Annotated[int, Field(ge=2)] = 10  # then hold, start nothing new
     vision_lost_s: PositiveFloat = 1.0  # then the fault vision_lost

@@ -8,7 +8,7 @@
 | `vision` | vision → control | the estimator's state after each frame |
 | `events`, `cycles` | control → service | rings of decisions and of finished cables |
 | `recorder` | control → service | the flight recorder, copied in when a fault happens |
-| `timing` | control → bench | histograms of lateness and compute time, 1 µs bins |
+| `timing` | control → bench | histograms: lateness, tick compute, period, 1 µs bins |
 """
 
 from __future__ import annotations
@@ -38,6 +38,7 @@ class Command(enum.IntEnum):
     RESUME = 8
     FREEZE = 9           # vision: stop delivering frames (arg 1) or resume (0)
     POISON = 10          # vision: publish a NaN estimate marked valid (test)
+    FREERUN = 11         # vision: keep rendering the last view at the frame rate (bench)
 
 
 class EventKind(enum.IntEnum):
@@ -60,10 +61,9 @@ def state_layout(n_wires: int) -> Layout:
         ("ready", 1), ("pid", 1), ("tick", 1), ("t_s", 1), ("wall_s", 1), ("cable_id", 1),
         ("seed", 1), ("mode", 1), ("phase", 1), ("target", 1), ("grip", 1), ("q", 3),
         ("qd", 3), ("tau_nm", 3), ("x_px", 2), ("xo_px", 2), ("V", 1), ("late_us", 1),
-        ("compute_us", 1), ("late_1ms", 1), ("missed_in_row", 1), ("reanchors", 1),
-        ("cmd_ack", 1), ("fault_code", 1), ("fault_arg", 1), ("fault_t", 1),
-        ("fault_seq", 1), ("rt_fifo", 1), ("rt_locked", 1), ("rt_cpu", 1),
-        ("w", n_wires), ("a", n_wires), ("frames", 1),
+        ("compute_us", 1), ("late_1ms", 1), ("missed_in_row", 1), ("frames", 1),
+        ("w", n_wires), ("a", n_wires), ("cmd_ack", 1), ("fault_code", 1), ("fault_arg", 1),
+        ("fault_t", 1), ("fault_seq", 1), ("rt_fifo", 1), ("rt_locked", 1), ("rt_cpu", 1),
     ])
 
 
@@ -114,8 +114,7 @@ class Channels:
             [("count", 1), ("rows", self.recorder_rows * len(COLUMNS))]), c)
         self.timing = SharedBlock(f"{p}_tm", Layout(
             [("late_hist", HIST_BINS), ("compute_hist", HIST_BINS), ("period_hist", HIST_BINS),
-             ("max_late_us", 1), ("max_compute_us", 1), ("max_period_us", 1),
-             ("ticks", 1), ("enabled", 1)]), c)
+             ("work_hist", HIST_BINS), ("ticks", 1)]), c)
 
     @staticmethod
     def new_prefix() -> str:
@@ -163,3 +162,16 @@ class CommandReader:
             return None
         self._seen_id = cid
         return cid, Command(int(self._buf[1])), float(self._buf[2])
+
+
+def child_args(name: str) -> tuple[str | None, str, str]:
+    """The command line of a child process: (config, prefix, scenario)."""
+    import argparse
+
+    ap = argparse.ArgumentParser(prog=f"cellctl-{name}",
+                                 description=f"the {name} process of `cellctl run`")
+    ap.add_argument("--prefix", required=True, help="shared-memory name prefix")
+    ap.add_argument("--scenario", default="random")
+    ap.add_argument("--config", default=None)
+    a = ap.parse_args()
+    return a.config, a.prefix, a.scenario

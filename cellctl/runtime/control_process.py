@@ -99,9 +99,7 @@ class ControlProcess:
         self._late_hist = tm.field("late_hist")
         self._comp_hist = tm.field("compute_hist")
         self._per_hist = tm.field("period_hist")
-        self._tmax = tm.field("max_late_us")
-        self._cmax = tm.field("max_compute_us")
-        self._pmax = tm.field("max_period_us")
+        self._work_hist = tm.field("work_hist")
         self._tticks = tm.field("ticks")
         self._ppid = os.getppid()
 
@@ -119,6 +117,8 @@ class ControlProcess:
         elif kind is Command.RESET:
             loop.reset(self.cell.world.data.qpos[0:3].tolist())
         elif kind is Command.SHUTDOWN:
+            self.suspended = False
+            deadlines.reanchor()
             loop.request_stop(self.t)
             self._end_cable_if_active("stopped", loop.fault)
             self.exit_after_stop = True
@@ -158,8 +158,19 @@ class ControlProcess:
         self.t = 0.0
         self.next_frame_t = 0.0
         self.wires.cable_id = float(self.book.cable_id)
-        self.loop.begin_cable(0.0)
         self._publish_world(force=True)
+        self._wait_vision_on_cable()
+        self.loop.begin_cable(0.0)
+
+    def _wait_vision_on_cable(self, timeout_s: float = 10.0) -> None:
+        """The simulated conveyor has indexed when the camera sees the new cable: wait
+        (outside the cyclic timing, on the simulated cell only, where the world does
+        not move meanwhile) until the vision process has built its scene for it."""
+        blk = self.ch.vision
+        off = blk.layout.offset("cable_id")
+        t0 = time.monotonic()
+        while blk.data[off] != self.book.cable_id and time.monotonic() - t0 < timeout_s:
+            time.sleep(0.001)
 
     # ---- bookkeeping after a tick ---------------------------------------------------
     def after_tick(self, decision) -> None:
@@ -235,7 +246,8 @@ class ControlProcess:
             -1.0 if out.target is None else float(out.target), 1.0 if loop.grip else 0.0,
             q[0], q[1], q[2], qd[0], qd[1], qd[2], tau[0], tau[1], tau[2],
             x[0], x[1], xo[0], xo[1], out.V, late_s * 1e6, compute_us,
-            float(self.late_1ms), float(loop.sup.missed_in_row)))
+            float(self.late_1ms), float(loop.sup.missed_in_row), float(self.wires.frames),
+            *out.w_values, *out.a_values))
 
     def _publish_world(self, force: bool = False) -> None:
         """The simulated cell as the camera exposes it, once per frame period."""
@@ -260,17 +272,13 @@ class ControlProcess:
         blk.data[off:off + len(pts)] = pts
         blk.end()
 
-    def _timing(self, late_us: float, compute_us: float, period_us: float) -> None:
+    def _timing(self, late_us: float, tick_us: float, period_us: float, work_us: float) -> None:
+        """Histograms in 1 µs bins (the last bin takes the rest): O(1), no allocation."""
         b = len(self._late_hist) - 1
         self._late_hist[min(int(late_us), b)] += 1
-        self._comp_hist[min(int(compute_us), b)] += 1
+        self._comp_hist[min(int(tick_us), b)] += 1
         self._per_hist[min(int(period_us), b)] += 1
-        if late_us > self._tmax[0]:
-            self._tmax[0] = late_us
-        if compute_us > self._cmax[0]:
-            self._cmax[0] = compute_us
-        if period_us > self._pmax[0]:
-            self._pmax[0] = period_us
+        self._work_hist[min(int(work_us), b)] += 1
         self._tticks[0] += 1
 
     # ---- the loop -----------------------------------------------------------------
@@ -309,16 +317,17 @@ class ControlProcess:
                 loop.request_stop(self.t)
                 self._end_cable_if_active("stopped", loop.fault)
                 self.exit_after_stop = True
+            t_tick = mono()
             decision = loop.tick(self.t, late)
+            tick_us = (mono() - t_tick) * 1e6
             self.after_tick(decision)
             if late > 1e-3:
                 self.late_1ms += 1
             self.t += self.period
             self._publish_world()
-            compute_us = (mono() - wake) * 1e6
-            loop.compute_us = compute_us
-            self.publish_state(late, compute_us)
-            self._timing(late * 1e6, compute_us, period_us)
+            loop.compute_us = tick_us
+            self.publish_state(late, tick_us)
+            self._timing(late * 1e6, tick_us, period_us, (mono() - wake) * 1e6)
             if self.exit_after_stop and loop.mode is Mode.STOPPED:
                 return 0
             check_parent += 1
@@ -335,7 +344,7 @@ def _fault_name(code: int) -> str | None:
     return None
 
 
-def main(config_path: str | None, prefix: str, scenario: str, recipe: str | None,
+def main(config_path: str | None, prefix: str, scenario: str, recipe: str | None = None,
          environ: dict[str, str] | None = None) -> int:
     signal.signal(signal.SIGINT, signal.SIG_IGN)   # the service decides on Ctrl-C
     cfg = load_config(config_path, environ)
@@ -348,10 +357,16 @@ def main(config_path: str | None, prefix: str, scenario: str, recipe: str | None
         proc.stop_flag = True
 
     signal.signal(signal.SIGTERM, on_term)
-    rep = make_realtime(cfg.loop.sched_fifo_priority, cfg.loop.cpu)
+    rep = make_realtime(cfg.loop.sched_fifo_priority, cfg.loop.cpu, cfg.loop.cpu_dma_latency_us)
     for w in rep.warnings:
         print(f"cellctl control: warning: {w}", file=sys.stderr, flush=True)
     try:
         return proc.run(rep)
     finally:
         ch.close()
+
+
+if __name__ == "__main__":
+    from cellctl.runtime.channels import child_args
+
+    sys.exit(main(*child_args("control")))

@@ -1,9 +1,10 @@
 """Real-time set-up of the control process and its absolute-deadline clock.
 
 `make_realtime()` asks for what DESIGN.md 4 lists — SCHED_FIFO at the configured
-priority, one CPU, locked memory, the smallest timer slack, the garbage collector
-frozen — and reports what it got: where the kernel refuses (no root, no
-CAP_SYS_NICE, a container), the service runs on and says so in a warning.
+priority, one CPU, locked memory, the smallest timer slack, shallow idle states
+(PM QoS), the garbage collector frozen — and reports what it got: where the kernel
+refuses (no root, no CAP_SYS_NICE, a container), the service runs on and says so in a
+warning.
 
 `Deadlines` wakes at t0 + k·period: `time.sleep` (clock_nanosleep on Linux) to
 `spin_s` before the deadline, then a busy-wait on the monotonic clock, so the
@@ -30,17 +31,36 @@ class RealtimeReport:
     cpu: int | None = None
     memory_locked: bool = False
     timer_slack_ns: int | None = None
+    cpu_dma_latency_us: int | None = None
     warnings: list[str] = field(default_factory=list)
+    _qos_fd: int | None = None   # held open: the latency request lasts while it is open
 
 
 def _libc():
     return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
 
 
-def make_realtime(priority: int, cpu: int | None) -> RealtimeReport:
+def _request_cpu_latency(rep: RealtimeReport, us: int) -> None:
+    """PM QoS: keep the cores out of deep idle states while the loop runs (what
+    cyclictest does). On this KVM guest it stops the idle vCPU from halting, which
+    halves the loop's compute time after each sleep (the caches stay warm)."""
+    try:
+        fd = os.open("/dev/cpu_dma_latency", os.O_WRONLY)
+        os.write(fd, int(us).to_bytes(4, "little", signed=True))
+    except OSError as e:
+        rep.warnings.append(f"/dev/cpu_dma_latency refused ({e.strerror}): idle states "
+                            "may slow the first instructions after each sleep")
+        return
+    rep._qos_fd = fd
+    rep.cpu_dma_latency_us = int(us)
+
+
+def make_realtime(priority: int, cpu: int | None,
+                  cpu_dma_latency_us: int | None = 0) -> RealtimeReport:
     rep = RealtimeReport()
-    ncpu = os.cpu_count() or 1
-    want_cpu = (ncpu - 1) if cpu is None else cpu
+    if cpu_dma_latency_us is not None:
+        _request_cpu_latency(rep, cpu_dma_latency_us)
+    want_cpu = loop_cpu(cpu)
     try:
         os.sched_setaffinity(0, {want_cpu})
         rep.cpu = want_cpu
@@ -99,3 +119,21 @@ class Deadlines:
             self.t0 += late
             self.reanchors += 1
         return late
+
+
+def loop_cpu(cpu: int | None) -> int:
+    """The core the control process runs on: the configured one, else the last."""
+    return (os.cpu_count() or 1) - 1 if cpu is None else cpu
+
+
+def keep_off_cpu(cpu: int) -> bool:
+    """Move this process off the control loop's core (its caches stay the loop's);
+    False where there is no other core or the kernel refuses."""
+    others = set(range(os.cpu_count() or 1)) - {cpu}
+    if not others:
+        return False
+    try:
+        os.sched_setaffinity(0, others)
+    except OSError:
+        return False
+    return True

@@ -11,15 +11,15 @@ flight recorder (the last `loop.recorder_s` of cycles) is written beside it.
 
 from __future__ import annotations
 
+import contextlib
 import json
-import multiprocessing as mp
 import os
 import random
 import signal
+import subprocess
 import sys
 import time
 from dataclasses import dataclass, field
-from multiprocessing.connection import wait
 from pathlib import Path
 
 import numpy as np
@@ -36,6 +36,7 @@ from cellctl.runtime.channels import (
 )
 from cellctl.runtime.faults import FAULT_CODE, Fault
 from cellctl.runtime.recorder import COLUMNS, to_structured
+from cellctl.runtime.rt import keep_off_cpu, loop_cpu
 from cellctl.runtime.supervision import Mode
 
 WATCH_S = 0.02          # how often the children are looked at (≤ 100 ms to detect)
@@ -83,13 +84,6 @@ class ServiceOptions:
     log: object = field(default=None)   # callable(dict) for each structured line
 
 
-def _child(target: str, *args) -> None:
-    from importlib import import_module
-
-    module, _, fn = target.partition(":")
-    sys.exit(getattr(import_module(module), fn)(*args))
-
-
 class CellService:
     def __init__(self, opts: ServiceOptions):
         self.opts = opts
@@ -99,7 +93,7 @@ class CellService:
         self.scenario = self.cfg.sim.scenario
         self.prefix = Channels.new_prefix()
         self.ch: Channels | None = None
-        self.procs: dict[str, mp.process.BaseProcess] = {}
+        self.procs: dict[str, subprocess.Popen] = {}
         self.records: list[CableRecord] = []
         self.faults: list[ServiceFault] = []
         self.stop_requested = False
@@ -113,29 +107,17 @@ class CellService:
     # ---- start / stop -------------------------------------------------------------
     def start(self) -> None:
         cfg = self.cfg
+        keep_off_cpu(loop_cpu(cfg.loop.cpu))   # the loop's core is the loop's alone
         self.ch = Channels(self.prefix, self.n, cfg.sim.wire.segments + 1,
                            int(cfg.loop.recorder_s * cfg.loop.rate_hz), create=True)
         self.cmd_control = CommandSender(self.ch.cmd_control)
         self.cmd_vision = CommandSender(self.ch.cmd_vision)
-        ctx = mp.get_context("spawn")
-        env = self.opts.environ
-        args = (self.opts.config_path, self.prefix, self.scenario, None, env)
-        for name, target in (("vision", "cellctl.runtime.vision_process:main"),
-                             ("control", "cellctl.runtime.control_process:main")):
-            p = ctx.Process(target=_child, args=(target, *args), name=f"cellctl-{name}",
-                            daemon=False)
-            p.start()
-            self.procs[name] = p
-        t0 = time.monotonic()
-        while self._read_state()[self._off("ready")] < 0.5:
-            dead = [n for n, p in self.procs.items() if not p.is_alive()]
-            if dead:
-                raise ServiceError(f"the {dead[0]} process exited while starting "
-                                   f"(exit code {self.procs[dead[0]].exitcode})")
-            if time.monotonic() - t0 > START_TIMEOUT_S:
-                raise ServiceError("the control process did not become ready in "
-                                   f"{START_TIMEOUT_S:.0f} s")
-            time.sleep(0.02)
+        try:
+            self._spawn()
+            self._wait_ready()
+        except BaseException:
+            self.shutdown()
+            raise
         self.log({"event": "started", "control_pid": self.procs["control"].pid,
                   "vision_pid": self.procs["vision"].pid, "first_seed": self.first_seed,
                   "sched_fifo": bool(self.state("rt_fifo")),
@@ -143,26 +125,54 @@ class CellService:
                   "cpu": int(self.state("rt_cpu")), "scenario": self.scenario,
                   "vision": self.cfg.sim.service_vision})
 
+    def _spawn(self) -> None:
+        """The children are plain interpreters (`python -m`), not forks of this one:
+        nothing of the service's state, threads or locks is carried into them."""
+        env = dict(os.environ)
+        env.update(self.opts.environ or {})
+        args = ["--prefix", self.prefix, "--scenario", self.scenario]
+        if self.opts.config_path:
+            args += ["--config", str(self.opts.config_path)]
+        for name in ("vision", "control"):
+            self.procs[name] = subprocess.Popen(
+                [sys.executable, "-m", f"cellctl.runtime.{name}_process", *args], env=env,
+                stdin=subprocess.DEVNULL)
+
+    def _wait_ready(self) -> None:
+        t0 = time.monotonic()
+        while self._read_state()[self._off("ready")] < 0.5:
+            dead = [n for n, p in self.procs.items() if p.poll() is not None]
+            if dead:
+                raise ServiceError(f"the {dead[0]} process exited while starting "
+                                   f"(exit code {self.procs[dead[0]].returncode})")
+            if time.monotonic() - t0 > START_TIMEOUT_S:
+                raise ServiceError("the control process did not become ready in "
+                                   f"{START_TIMEOUT_S:.0f} s")
+            time.sleep(0.02)
+
+    def alive(self, name: str) -> bool:
+        p = self.procs.get(name)
+        return p is not None and p.poll() is None
+
     def shutdown(self, timeout_s: float = 1.5) -> None:
         """Controlled stop, then both children exit; bounded in time."""
-        ctl = self.procs.get("control")
-        if ctl is not None and ctl.is_alive():
-            self.cmd_control.send(Command.SHUTDOWN)
-        vis = self.procs.get("vision")
         deadline = time.monotonic() + timeout_s
-        if ctl is not None:
-            ctl.join(max(0.0, deadline - time.monotonic()))
-        if vis is not None and vis.is_alive():
-            self.cmd_vision.send(Command.SHUTDOWN)
-            vis.join(max(0.05, deadline - time.monotonic()))
+        if self.ch is not None:
+            if self.alive("control"):
+                self.cmd_control.send(Command.SHUTDOWN)
+                _join(self.procs["control"], deadline - time.monotonic())
+            if self.alive("vision"):
+                self.cmd_vision.send(Command.SHUTDOWN)
+                _join(self.procs["vision"], max(0.05, deadline - time.monotonic()))
         for p in self.procs.values():
-            if p.is_alive():
+            if p.poll() is None:
                 p.terminate()
-                p.join(0.5)
-            if p.is_alive():
+                _join(p, 0.5)
+            if p.poll() is None:
                 p.kill()
-                p.join(0.5)
-        self._collect()
+                _join(p, 0.5)
+        if self.ch is not None:
+            self._collect()
         if self.ch is not None:
             self.ch.close()
             self.ch = None
@@ -190,7 +200,7 @@ class CellService:
             return
         t0 = time.monotonic()
         while self.state("cmd_ack") < cid:
-            if time.monotonic() - t0 > wait_s or not self.procs["control"].is_alive():
+            if time.monotonic() - t0 > wait_s or not self.alive("control"):
                 raise ServiceError(f"the control process did not take {kind.name}")
             time.sleep(0.002)
 
@@ -202,10 +212,12 @@ class CellService:
         return seed
 
     def watch(self, timeout_s: float) -> str | None:
-        """Wait up to timeout_s for the children; the name of one that died, if any."""
-        sentinels = {p.sentinel: n for n, p in self.procs.items()}
-        ready = wait(list(sentinels), timeout=timeout_s)
-        return sentinels[ready[0]] if ready else None
+        """Wait timeout_s, then look at the children; the name of one that died."""
+        time.sleep(timeout_s)
+        for name in self.procs:
+            if not self.alive(name):
+                return name
+        return None
 
     def _collect(self) -> tuple[list[CableRecord], list[ServiceFault]]:
         """New cable records and faults from shared memory."""
@@ -284,9 +296,9 @@ class CellService:
                 return 1
 
     def _child_died(self, name: str) -> int:
-        code = self.procs[name].exitcode
+        code = self.procs[name].returncode
         fname = f"{name}_process_died"
-        if name == "vision" and self.procs["control"].is_alive():
+        if name == "vision" and self.alive("control"):
             self.send(Command.STOP, FAULT_CODE[fname])
             t0 = time.monotonic()
             while self.mode() is not Mode.STOPPED and time.monotonic() - t0 < 2.0:
@@ -298,6 +310,11 @@ class CellService:
             self.faults.append(sf)
             self.log(sf.as_json())
         return 1
+
+
+def _join(p: subprocess.Popen, timeout_s: float) -> None:
+    with contextlib.suppress(subprocess.TimeoutExpired):
+        p.wait(max(0.0, timeout_s))
 
 
 def run_service(opts: ServiceOptions) -> int:

@@ -15,7 +15,7 @@ counter's change is seen after the fields it guards. Integers travel as float64
 from __future__ import annotations
 
 import contextlib
-from multiprocessing import shared_memory
+from multiprocessing import resource_tracker, shared_memory
 
 import numpy as np
 
@@ -56,9 +56,11 @@ class SharedBlock:
                 stale.unlink()
             self.shm = shared_memory.SharedMemory(name=name, create=True, size=nbytes)
         else:
-            # The children are spawned by the creator and share its resource tracker,
-            # which keeps one entry per name: attaching here adds nothing to remove.
             self.shm = shared_memory.SharedMemory(name=name)
+            # Only the creator unlinks. Python 3.11 registers every attach with this
+            # process' resource tracker, which would unlink the segment at our exit.
+            with contextlib.suppress(Exception):
+                resource_tracker.unregister(self.shm._name, "shared_memory")
         buf = self.shm.buf
         self.seq = np.ndarray((1,), np.uint64, buffer=buf, offset=0)
         self.data = np.ndarray((max(1, layout.size),), np.float64, buffer=buf,

@@ -15,12 +15,14 @@ from __future__ import annotations
 import collections
 import math
 import signal
+import sys
 import time
 
 import numpy as np
 
 from cellctl.config import CellConfig, load_config
 from cellctl.runtime.channels import Channels, Command, CommandReader
+from cellctl.runtime.rt import keep_off_cpu, loop_cpu
 from cellctl.vision.estimator import TipEstimator
 
 
@@ -45,6 +47,8 @@ class VisionProcess:
         self.pending: collections.deque = collections.deque()
         self.frozen = False
         self.poison = False
+        self.freerun = False          # bench: load as in production, with the loop paused
+        self._next_free = 0.0
         self.rng = np.random.default_rng(0)
         self.frames = 0
         self._wbuf = np.zeros(ch.world.layout.size)
@@ -80,6 +84,7 @@ class VisionProcess:
             self.camera.configure()
             self.camera.activate()
         self.cable_id = cable_id
+        self._publish(-1e9, frame=-1.0)   # "on the new cable" for the control process
 
     # ---- per frame --------------------------------------------------------------
     def _frame(self) -> None:
@@ -132,7 +137,7 @@ class VisionProcess:
             self.frames += 1
             self._publish(t_cap)
 
-    def _publish(self, t_cap: float) -> None:
+    def _publish(self, t_cap: float, frame: float | None = None) -> None:
         est = self.est
         carrier, ox, oy, ok = est.export_state(self._pos, self._vel, self._tm, self._ts)
         valid = [1.0 if math.isfinite(self._pos[2 * i]) else 0.0 for i in range(self.n)]
@@ -142,8 +147,9 @@ class VisionProcess:
             pos = list(pos)
             pos[0] = math.nan
             valid[0] = 1.0
-        vals = [float(self.frames), t_cap, float(self.cable_id), time.monotonic(),
-                float(carrier), ox, oy, ok, *pos, *self._vel, *self._tm, *self._ts, *valid]
+        fid = float(self.frames) if frame is None else frame
+        vals = [fid, t_cap, float(self.cable_id), time.monotonic(), float(carrier), ox, oy, ok,
+                *pos, *self._vel, *self._tm, *self._ts, *valid]
         self.ch.vision.put(0, vals)
 
     # ---- the loop -----------------------------------------------------------------
@@ -165,6 +171,15 @@ class VisionProcess:
                     self.frozen = arg > 0.5
                 elif kind is Command.POISON:
                     self.poison = True
+                elif kind is Command.FREERUN:
+                    self.freerun = arg > 0.5
+            if self.freerun and self.camera is not None:
+                now = time.monotonic()
+                if now >= self._next_free:
+                    self._next_free = now + 1.0 / self.cfg.camera.fps
+                    self.view.t += 1.0 / self.cfg.camera.fps   # a new frame of the same scene
+                    self._frame()
+                    self.pending.clear()
             v = world.version()
             if v != self._wversion and world.read(self._wbuf):
                 self._wversion = v
@@ -179,11 +194,12 @@ class VisionProcess:
             time.sleep(0.0005)
 
 
-def main(config_path: str | None, prefix: str, scenario: str, recipe: str | None,
+def main(config_path: str | None, prefix: str, scenario: str, recipe: str | None = None,
          environ: dict[str, str] | None = None) -> int:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(SystemExit(0)))
     cfg = load_config(config_path, environ)
+    keep_off_cpu(loop_cpu(cfg.loop.cpu))
     n = len(cfg.load_recipe(recipe).wires)
     ch = Channels(prefix, n, cfg.sim.wire.segments + 1,
                   int(cfg.loop.recorder_s * cfg.loop.rate_hz))
@@ -191,3 +207,9 @@ def main(config_path: str | None, prefix: str, scenario: str, recipe: str | None
         return VisionProcess(cfg, ch, scenario, recipe).run()
     finally:
         ch.close()
+
+
+if __name__ == "__main__":
+    from cellctl.runtime.channels import child_args
+
+    sys.exit(main(*child_args("vision")))

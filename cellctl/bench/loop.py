@@ -1,0 +1,134 @@
+"""`cellctl bench loop`: the 1 kHz loop under the full simulated service, and a C
+`clock_nanosleep` loop built on the spot, in the same run (DESIGN.md 3.6).
+
+1. `cellctl run`'s service on the simulated cell (control process at its real-time
+   settings, vision process rendering and detecting every frame at 60 fps,
+   production of random cables) for `duration` s; the control process keeps
+   histograms (1 µs bins) of its wake-up lateness, tick compute time (read →
+   controller → write, the MuJoCo step inside the sim driver's write) and period.
+2. The control process is paused; the vision process goes on rendering and
+   detecting at 60 fps, so the machine carries the same load; the C loop runs for
+   the same duration at the same SCHED_FIFO priority and CPU.
+
+Both are printed with the same keys: p50/p99/p99.9/max of the wake-up lateness
+(how long after its absolute deadline the loop was running) and `late`, the ticks
+late by more than 1 ms; and the period jitter |period − 1 ms| beside it.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from cellctl.runtime.channels import Command
+from cellctl.runtime.service import CellService, ServiceOptions
+
+C_SOURCE = Path(__file__).with_name("rtloop.c")
+
+
+def hist_stats(hist: np.ndarray, late_us: float = 1000.0) -> dict:
+    """p50/p99/p99.9/max and the count beyond `late_us` of values in 1 µs bins."""
+    total = float(hist.sum())
+    if total == 0:
+        return {"p50_us": None, "p99_us": None, "p999_us": None, "max_us": None, "late": 0}
+    cum = np.cumsum(hist)
+
+    def q(p: float) -> float:
+        return float(np.searchsorted(cum, p * total))
+
+    nz = np.flatnonzero(hist)
+    return {"p50_us": q(0.5), "p99_us": q(0.99), "p999_us": q(0.999),
+            "max_us": float(nz[-1]), "late": int(hist[int(late_us) + 1:].sum())}
+
+
+def _jitter_hist(period_hist: np.ndarray, nominal_us: int) -> np.ndarray:
+    idx = np.abs(np.arange(len(period_hist)) - nominal_us)
+    out = np.zeros(len(period_hist))
+    np.add.at(out, idx, period_hist)
+    return out
+
+
+def build_c_loop(workdir: Path) -> Path:
+    cc = shutil.which("cc") or shutil.which("gcc")
+    if cc is None:
+        raise RuntimeError("bench loop: no C compiler (cc) to build the reference loop")
+    exe = workdir / "rtloop"
+    subprocess.run([cc, "-O2", "-o", str(exe), str(C_SOURCE)], check=True)
+    return exe
+
+
+def run(config_path: str | None, duration_s: float = 10.0, environ=None) -> dict:
+    lines: list[dict] = []
+    svc = CellService(ServiceOptions(config_path=config_path, environ=environ,
+                                     log=lines.append, first_seed=0))
+    cfg = svc.cfg
+    period_us = round(1e6 / cfg.loop.rate_hz)
+    with tempfile.TemporaryDirectory() as tmp:
+        exe = build_c_loop(Path(tmp))
+        svc.start()
+        try:
+            worker = threading.Thread(target=svc.produce, daemon=True)
+            worker.start()
+            time.sleep(1.0)                    # the first cable under way
+            tm = svc.ch.timing
+            h0 = {k: tm.field(k).copy() for k in ("late_hist", "compute_hist",
+                                                  "period_hist", "work_hist")}
+            time.sleep(duration_s)
+            h = {k: tm.field(k).copy() - h0[k] for k in h0}
+            svc.stop_requested = True
+            worker.join(5.0)
+            svc.send(Command.SUSPEND)
+            svc.send(Command.FREERUN, 1.0, to="vision")
+            cpu = int(svc.state("rt_cpu"))
+            prio = cfg.loop.sched_fifo_priority if svc.state("rt_fifo") else 0
+            ticks = int(duration_s * cfg.loop.rate_hz)
+            res = subprocess.run([str(exe), str(period_us * 1000), str(ticks), str(prio),
+                                  str(max(cpu, 0))], capture_output=True, text=True,
+                                 check=True, timeout=duration_s * 3 + 30)
+            c = json.loads(res.stdout)
+            svc.send(Command.FREERUN, 0.0, to="vision")
+        finally:
+            svc.shutdown()
+    py = hist_stats(h["late_hist"])
+    comp = hist_stats(h["compute_hist"])
+    work = hist_stats(h["work_hist"])
+    cables = [r for r in svc.records if r.outcome == "done"]
+    return {
+        "bench": "loop", "duration_s": duration_s,
+        "python": py, "c": c["lateness"],
+        "period_jitter": {"python": hist_stats(_jitter_hist(h["period_hist"], period_us)),
+                          "c": c["period_jitter"]},
+        "compute_us": {"median": comp["p50_us"], "p99": comp["p99_us"], "max": comp["max_us"]},
+        "tick_work_us": {"median": work["p50_us"], "p99": work["p99_us"]},
+        "ticks": int(h["late_hist"].sum()),
+        "sched_fifo": {"python": bool(svc.state("rt_fifo")) if svc.ch else None,
+                       "c": c["fifo"]},
+        "cables_done": len(cables), "vision": cfg.sim.service_vision,
+    }
+
+
+def render(res: dict) -> str:
+    def row(name: str, d: dict) -> str:
+        return (f"  {name:<8} p50 {d['p50_us']:>7.1f}  p99 {d['p99_us']:>7.1f}  "
+                f"p99.9 {d['p999_us']:>7.1f}  max {d['max_us']:>8.1f} µs   "
+                f"late >1 ms: {d['late']}")
+
+    c = res["compute_us"]
+    return "\n".join([
+        f"loop bench: {res['duration_s']:.0f} s each, {res['ticks']} Python ticks under the "
+        f"simulated service ({res['vision']} vision, {res['cables_done']} cables done)",
+        "wake-up lateness after the absolute deadline",
+        row("python", res["python"]), row("c", res["c"]),
+        "period jitter |period - 1 ms|",
+        row("python", res["period_jitter"]["python"]), row("c", res["period_jitter"]["c"]),
+        f"compute per tick (read + controller + write incl. MuJoCo step): median "
+        f"{c['median']:.0f} µs, p99 {c['p99']:.0f} µs; whole tick's work median "
+        f"{res['tick_work_us']['median']:.0f} µs",
+    ])
