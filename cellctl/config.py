@@ -78,9 +78,11 @@ class RobotConfig(_Strict):
     gravity_m_s2: float = 9.81
     tau_max: PosVec3  # N·m, N·m, N
     elbow: Literal["left", "right"] = "right"  # IK branch used to place the arm
-    # [min, max] per axis (rad, rad, m): outside them the supervisor stops the cell
+    # [min, max] per axis (rad, rad, m), checked on the encoders every tick: outside
+    # them the supervisor stops the cell. Z's default lies just beyond the simulated
+    # quill's end stops, where it comes to rest when the drives are disabled.
     joint_limits: Annotated[list[Vec2], Field(min_length=3, max_length=3)] = [
-        [-3.1, 3.1], [-2.9, 2.9], [-0.01, 0.06]]
+        [-3.1, 3.1], [-2.9, 2.9], [-0.015, 0.065]]
 
     @model_validator(mode="after")
     def _limits_ordered(self) -> RobotConfig:
@@ -197,6 +199,7 @@ class LoopConfig(_Strict):
 
     rate_hz: Annotated[float, Field(ge=50, le=10000)] = 1000.0
     max_missed_in_row: Annotated[int, Field(ge=1)] = 20  # deadlines missed → fault
+    max_stall_s: Annotated[float, Field(gt=0, le=10)] = 0.5  # one tick this late → fault
     sched_fifo_priority: Annotated[int, Field(ge=0, le=99)] = 80  # 0: no SCHED_FIFO
     cpu: Annotated[int, Field(ge=0)] | None = None  # the control process' core; None: last
     spin_us: Annotated[float, Field(ge=0, le=2000)] = 150.0  # busy-wait before a deadline

@@ -111,8 +111,9 @@ def run(cfg: CellConfig, scenario: str, recipe_name: str | None = None, seed: in
             elif kind is Decision.FAULT:
                 ctrl_events.append((round(t, 4), "fault", None))
                 done = True
-        if loop.new_fault is not None and fault is None:
-            fault = loop.new_fault.label
+        new_fault = loop.pop_fault()
+        if new_fault is not None and fault is None:
+            fault = new_fault.label
             done = True
         t = world.t
         if realtime:

@@ -113,13 +113,14 @@ class ControlProcess:
         elif kind is Command.STOP:
             name = _fault_name(int(arg)) or "stop_requested"
             loop.request_stop(self.t, name)
-            self._end_cable_if_active("stopped", loop.fault)
+            self._take_fault()
         elif kind is Command.RESET:
             loop.reset(self.cell.world.data.qpos[0:3].tolist())
         elif kind is Command.SHUTDOWN:
             self.suspended = False
             deadlines.reanchor()
             loop.request_stop(self.t)
+            self._take_fault()
             self._end_cable_if_active("stopped", loop.fault)
             self.exit_after_stop = True
         elif kind is Command.INJECT:
@@ -185,18 +186,23 @@ class ControlProcess:
                 book.realigns += 1
             elif kind is Decision.HOME and book.active and all(self.ctrl.seated):
                 self._finish("done", None)
-        if loop.new_fault is not None:
-            self._publish_fault(loop.new_fault)
-            if loop.new_fault.is_cable_fault and book.active:
-                self._finish("rejected", loop.new_fault)
-            elif book.active:
-                self._finish("stopped", loop.new_fault)
+        self._take_fault()
         if book.active and self.t >= self.max_time_s:
             f = Fault("timeout", self.t)
             loop.cable_fault = f
             loop.end_cable(self.cell.world.data.qpos[0:3].tolist())
             self._publish_fault(f)
             self._finish("rejected", f)
+
+    def _take_fault(self) -> None:
+        """A fault raised by a tick or a command: published with its recorder, and
+        the cable in work ends with it."""
+        f = self.loop.pop_fault()
+        if f is None:
+            return
+        self._publish_fault(f)
+        if self.book.active:
+            self._finish("rejected" if f.is_cable_fault else "stopped", f)
 
     def _end_cable_if_active(self, outcome: str, fault: Fault | None) -> None:
         if self.book.active:
@@ -295,6 +301,7 @@ class ControlProcess:
         mono = time.monotonic
         poll = self.cmds.poll
         loop = self.loop
+        dl.reanchor()                 # the schedule starts now, not at construction
         prev_wake = mono()
         check_parent = 0
         while True:
@@ -315,6 +322,7 @@ class ControlProcess:
             if self.stop_flag:
                 self.stop_flag = False
                 loop.request_stop(self.t)
+                self._take_fault()
                 self._end_cable_if_active("stopped", loop.fault)
                 self.exit_after_stop = True
             t_tick = mono()

@@ -35,7 +35,7 @@ class ControlLoop:
         self.ticks = 0
         self.tau_nm: tuple[float, ...] = (0.0, 0.0, 0.0)   # applied this tick
         self.grip = False
-        self.new_fault: Fault | None = None    # raised this tick (cell or cable)
+        self.new_fault: Fault | None = None    # raised and not yet taken (pop_fault)
         self.cable_fault: Fault | None = None  # the cable in work was given up
         self.compute_us = 0.0                  # of the previous tick, for the recorder
         self._robot = ctrl.robot
@@ -64,6 +64,11 @@ class ControlLoop:
             self.sup.mode = Mode.IDLE
             self.sup.hold_here(q)
 
+    def pop_fault(self) -> Fault | None:
+        """The fault raised since the last call (a tick's or a stop request's)."""
+        f, self.new_fault = self.new_fault, None
+        return f
+
     def request_stop(self, t: float, name: str = "stop_requested") -> None:
         self._raise(Fault(name, t))
 
@@ -73,6 +78,7 @@ class ControlLoop:
             self.motion.activate()
         self.sup.reset()
         self.sup.hold_here(q)
+        self.wires.fault_name = None
 
     def _raise(self, fault: Fault, t: float | None = None) -> None:
         if self.sup.mode in (Mode.STOPPING, Mode.STOPPED):
@@ -85,7 +91,6 @@ class ControlLoop:
     def tick(self, t: float, late_s: float = 0.0):
         """One cycle; returns the controller's decision this tick, or None."""
         sup = self.sup
-        self.new_fault = None
         if sup.mode is Mode.STOPPED:
             self._record(t, late_s, self.motion.read(t) if self._motion_readable() else None)
             return None

@@ -60,6 +60,7 @@ class Supervisor:
         self.tau_max = tuple(float(v) for v in cfg.robot.tau_max)
         self.limits = [tuple(r) for r in cfg.robot.joint_limits]
         self.max_missed = lc.max_missed_in_row
+        self.max_stall_s = lc.max_stall_s
         self.period_s = 1.0 / lc.rate_hz
         self.ramp_s = lc.stop_ramp_s
         self.stale_s = lc.vision_stale_frames / cfg.camera.fps
@@ -103,11 +104,20 @@ class Supervisor:
                      f"{self.torque_margin:g} x {self.tau_max[j]}")
 
     def check_deadline(self, t: float, late_s: float) -> Fault | None:
-        """A tick that starts a whole period late is a missed deadline."""
+        """A tick that starts more than a period late missed its deadline; N such
+        ticks in a row are a fault, and so is one stall longer than `max_stall_s`.
+
+        A stall counts once: the deadline clock re-anchors after it (rt.Deadlines).
+        Counting each period of a stall as a miss would fault this development VM
+        about once a second (its hypervisor stalls a vCPU for 20–100 ms; the C loop
+        of `cellctl bench loop` sees the same); a real cell sets `max_stall_s` to
+        what its drives tolerate."""
         if late_s > self.period_s:
             self.missed_in_row += 1
             if self.missed_in_row >= self.max_missed:
                 return Fault("deadline_miss", t, detail=f"{self.missed_in_row} in a row")
+            if late_s > self.max_stall_s:
+                return Fault("deadline_miss", t, detail=f"one tick {late_s * 1e3:.0f} ms late")
         else:
             self.missed_in_row = 0
         return None

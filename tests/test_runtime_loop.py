@@ -1,0 +1,167 @@
+"""The control loop's cycle and its supervision, in one process on the sim drivers:
+the same ControlLoop the control process runs, ticked on the simulated clock."""
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cellctl.control import TwoLevelController
+from cellctl.runtime.faults import ControlFault, Fault
+from cellctl.runtime.recorder import COLUMNS, FlightRecorder
+from cellctl.runtime.supervision import Mode
+from cellctl.runtime.wires import FeedWires
+from cellctl.simrun import build_sim_loop, run
+from cellctl.vision.estimator import TipEstimator
+from drivers.base import MotionFault
+from sim_backend.camera_feed import CameraFeed
+from sim_backend.cell import SimCell
+
+GOLDEN = json.loads((Path(__file__).parent / "data" / "golden_events.json").read_text())
+
+
+def sim_loop(cfg, seed=1):
+    recipe = cfg.load_recipe()
+    cell = SimCell(cfg, recipe, "exp1")
+    cell.load(seed)
+    ctrl = TwoLevelController.from_config(cfg, recipe)
+    feed = CameraFeed(cell.world, cfg.camera.fps, cfg.camera.latency_s, 0.0, 0.0,
+                      np.random.default_rng(seed))
+    wires = FeedWires(feed, TipEstimator(len(recipe.wires), 1.0 / cfg.camera.fps))
+    loop = build_sim_loop(cfg, ctrl, cell, wires)
+    loop.begin_cable(0.0)
+    return loop, cell
+
+
+def tick_until(loop, cell, t_end, every=None):
+    while cell.world.t < t_end:
+        t = cell.world.t
+        loop.tick(t)
+        if every is not None:
+            every(t)
+        if loop.mode is Mode.STOPPED:
+            break
+
+
+@pytest.mark.parametrize("name", sorted(GOLDEN))
+def test_one_loop_gives_the_same_events_as_before(cfg, name):
+    """`cellctl sim` runs through ControlLoop on the sim drivers; the events of the
+    experiments and of random cables are those of the loop it replaced."""
+    scenario, seed = (name, 0) if name.startswith("exp") else ("random", int(name[6:]))
+    s = run(cfg, scenario, seed=seed).summary
+    assert s["events"] == GOLDEN[name]["events"]
+    assert s["cycle_time_s"] == GOLDEN[name]["cycle_time_s"]
+
+
+def test_a_drive_fault_ramps_the_torque_to_zero_then_disables(cfg):
+    loop, cell = sim_loop(cfg)
+    tick_until(loop, cell, 2.5)
+    assert loop.mode is Mode.RUNNING
+    tau_before = loop.tau_nm
+    loop.motion.inject(MotionFault.DRIVE_FAULT)
+    t_fault = cell.world.t
+    taus = []
+    tick_until(loop, cell, t_fault + 0.5, every=lambda t: taus.append(loop.tau_nm))
+    f = loop.fault
+    assert f is not None and f.name == "drive_fault"
+    assert loop.mode is Mode.STOPPED and loop.motion.state.value == "inactive"
+    ramp = np.abs(np.array(taus))
+    n_ramp = int(cfg.loop.stop_ramp_s * cfg.loop.rate_hz)
+    # the ramp starts at the last good torque and falls monotonically to zero
+    assert np.allclose(ramp[0], np.abs(tau_before), rtol=0.05, atol=1e-3)
+    assert np.all(np.diff(ramp[: n_ramp - 1], axis=0) <= 1e-9)
+    assert np.all(ramp[-1] == 0.0) and np.all(ramp[n_ramp + 1:] == 0.0)
+    # the flight recorder holds the 2.5 s before the fault, named columns
+    rec = f.recorder
+    assert rec.dtype.names == COLUMNS and len(rec) >= 2000
+    assert rec["t_s"][-1] == pytest.approx(t_fault, abs=2e-3)
+    assert np.all(np.diff(rec["t_s"]) > 0)
+    assert str(ControlFault(f)).startswith("drive_fault at t=")
+
+
+def test_stopped_means_stopped_until_an_explicit_reset(cfg):
+    loop, cell = sim_loop(cfg)
+    tick_until(loop, cell, 0.5)
+    loop.request_stop(cell.world.t)
+    tick_until(loop, cell, 1.0)
+    assert loop.mode is Mode.STOPPED and loop.fault.name == "stop_requested"
+    q_stop = cell.world.data.qpos[:3].copy()
+    loop.begin_cable(cell.world.t)           # a new cable does not restart the arm
+    assert loop.mode is Mode.STOPPED
+    loop.reset(cell.world.data.qpos[:3].tolist())
+    assert loop.mode is Mode.IDLE and loop.motion.state.value == "active"
+    tick_until(loop, cell, cell.world.t + 0.3)
+    assert loop.mode is Mode.IDLE          # holding, not moving by itself
+    # (Z is left out: a wire in the jaws, fixed in the table plane, carries the quill)
+    assert np.allclose(cell.world.data.qpos[:2], q_stop[:2], atol=1e-4)
+
+
+def test_missed_deadlines_in_a_row_are_a_fault_single_ones_are_not(cfg):
+    loop, cell = sim_loop(cfg)
+    n = cfg.loop.max_missed_in_row
+    for k in range(3 * n):                   # every other tick late: never n in a row
+        loop.tick(cell.world.t, late_s=0.0 if k % 2 else 0.0015)
+    assert loop.mode is Mode.RUNNING
+    for _ in range(n - 1):
+        loop.tick(cell.world.t, late_s=0.0015)
+    assert loop.mode is Mode.RUNNING
+    loop.tick(cell.world.t, late_s=0.0015)
+    assert loop.fault is not None and loop.fault.name == "deadline_miss"
+    # one stall counts once, unless it is longer than max_stall_s
+    loop2, cell2 = sim_loop(cfg)
+    loop2.tick(cell2.world.t, late_s=0.1)
+    loop2.tick(cell2.world.t)
+    assert loop2.mode is Mode.RUNNING
+    loop2.tick(cell2.world.t, late_s=cfg.loop.max_stall_s + 0.01)
+    assert loop2.fault is not None and loop2.fault.name == "deadline_miss"
+
+
+def test_joint_limit_and_nonfinite_state_are_named_faults(cfg):
+    loop, cell = sim_loop(cfg)
+    tick_until(loop, cell, 0.2)
+    cell.world.data.qpos[1] = 3.0            # beyond the elbow's range
+    loop.tick(cell.world.t)
+    assert loop.fault.name == "joint_limit" and loop.fault.arg == 1
+    loop2, cell2 = sim_loop(cfg)
+    tick_until(loop2, cell2, 0.2)
+    cell2.world.data.qvel[0] = math.nan
+    loop2.tick(cell2.world.t)
+    assert loop2.fault.name == "nonfinite_state"
+    assert all(math.isfinite(v) for v in loop2.tau_nm)
+
+
+def test_stale_vision_holds_and_starts_no_grasp_then_lost_is_a_fault(cfg):
+    loop, cell = sim_loop(cfg)
+    tick_until(loop, cell, 0.6)
+    assert loop.mode is Mode.RUNNING
+    loop.wires.feed.next_capture = math.inf  # the camera stops delivering
+    grips = []
+    t0 = cell.world.t
+    tick_until(loop, cell, t0 + 0.5, every=lambda t: grips.append((loop.mode, loop.grip)))
+    modes = [m for m, _ in grips]
+    assert Mode.HOLD in modes
+    hold_grips = {g for m, g in grips if m is Mode.HOLD}
+    assert len(hold_grips) == 1              # no gripper change while holding
+    q_hold = cell.world.data.qpos[:2].copy()
+    tick_until(loop, cell, t0 + cfg.loop.vision_lost_s + 0.1)
+    assert np.allclose(cell.world.data.qpos[:2], q_hold, atol=2e-3)
+    tick_until(loop, cell, t0 + cfg.loop.vision_lost_s + 0.6)
+    assert loop.fault.name == "vision_lost" and loop.mode is Mode.STOPPED
+
+
+def test_flight_recorder_keeps_the_newest_rows_in_order():
+    rec = FlightRecorder(5)
+    for k in range(12):
+        rec.record(tuple([float(k)] + [0.0] * (len(COLUMNS) - 1)))
+    snap = rec.snapshot()
+    assert snap["tick"].tolist() == [7.0, 8.0, 9.0, 10.0, 11.0]
+
+
+def test_fault_labels_round_trip():
+    f = Fault.parse("regrasp_limit:2", 1.5)
+    assert f.is_cable_fault and f.label == "regrasp_limit:2"
+    g = Fault.decode(*f.encode(), 1.5)
+    assert g.label == "regrasp_limit:2"
+    assert not Fault("drive_fault", 0.0).is_cable_fault

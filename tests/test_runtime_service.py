@@ -1,0 +1,156 @@
+"""The service's processes for real: control (SCHED_FIFO where allowed) and vision as
+their own interpreters, talking through shared memory; faults injected into the
+running simulated cell, `cellctl run` from the command line, SIGTERM."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from cellctl.runtime.channels import Command
+from cellctl.runtime.service import CellService, ServiceOptions
+from cellctl.runtime.supervision import Mode
+from drivers.base import MotionFault
+
+TRUTH = {"CELLCTL__SIM__SERVICE_VISION": "truth"}
+
+
+def wait_for(pred, timeout_s: float, step_s: float = 0.005):
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout_s:
+        v = pred()
+        if v:
+            return v
+        time.sleep(step_s)
+    return pred()
+
+
+@pytest.fixture(scope="module")
+def svc(tmp_path_factory):
+    lines = []
+    s = CellService(ServiceOptions(environ=TRUTH, first_seed=1, log=lines.append,
+                                   data_dir=str(tmp_path_factory.mktemp("data"))))
+    s.lines = lines
+    s.start()
+    yield s
+    s.shutdown()
+
+
+def run_a_while(svc, seconds=1.2):
+    """A new cable, controlled for a while (the recorder fills)."""
+    assert svc.mode() is Mode.IDLE
+    svc.start_cable()
+    assert wait_for(lambda: svc.mode() is Mode.RUNNING, 10.0)
+    assert wait_for(lambda: svc.state("t_s") > seconds, 10.0)
+
+
+def expect_stop(svc, name, timeout_s=3.0):
+    """The fault named, the arm stopped with zero torque, the recorder kept."""
+    stopped = wait_for(lambda: svc.mode() is Mode.STOPPED, timeout_s)
+    svc._collect()
+    assert stopped, f"no controlled stop for {name} (mode {svc.mode().name})"
+    assert svc.faults and svc.faults[-1].fault.name == name, [f.as_json() for f in svc.faults]
+    sf = svc.faults[-1]
+    st = svc._read_state()
+    off = svc.ch.state.layout.offset("tau_nm")
+    assert np.all(st[off:off + 3] == 0.0)            # torque off after the ramp
+    rec = np.load(sf.recorder_file)["recorder"]
+    assert len(rec) >= 1000 and rec["t_s"][-1] > 1.0  # the cycles before the fault
+    return sf
+
+
+def reset(svc):
+    svc.send(Command.RESET)
+    assert wait_for(lambda: svc.mode() is Mode.IDLE, 2.0)
+
+
+def test_runs_a_cable_and_reports_it(svc):
+    svc.start_cable()
+    recs = wait_for(lambda: svc._collect()[0] or None, 20.0, 0.05)
+    assert recs and recs[0].outcome == "done" and recs[0].seated_truth == 4
+    assert 2.0 < recs[0].cycle_time_s < 10.0
+    assert svc.state("rt_cpu") >= 0
+
+
+def test_drive_fault_flag_stops_the_cell(svc):
+    run_a_while(svc)
+    svc.send(Command.INJECT, float(MotionFault.DRIVE_FAULT))
+    expect_stop(svc, "drive_fault")
+    svc.send(Command.START_CABLE, 99)              # stopped: nothing starts by itself
+    time.sleep(0.1)
+    assert svc.mode() is Mode.STOPPED
+    svc.send(Command.INJECT, 0.0)
+    reset(svc)
+
+
+def test_nan_estimate_stops_the_cell(svc):
+    run_a_while(svc)
+    svc.send(Command.POISON, to="vision")
+    expect_stop(svc, "nonfinite_vision")
+    reset(svc)
+
+
+def test_frozen_camera_holds_then_stops(svc):
+    run_a_while(svc)
+    svc.send(Command.FREEZE, 1.0, to="vision")
+    assert wait_for(lambda: svc.mode() is Mode.HOLD, 1.0)
+    expect_stop(svc, "vision_lost", timeout_s=4.0)
+    svc.send(Command.FREEZE, 0.0, to="vision")
+    reset(svc)
+
+
+def test_cpu_hog_in_the_loop_process_is_a_deadline_fault(svc):
+    run_a_while(svc)
+    svc.send(Command.HOG, 1.0)
+    expect_stop(svc, "deadline_miss", timeout_s=5.0)
+    time.sleep(1.0)
+    reset(svc)
+
+
+def test_vision_process_killed_is_seen_within_100_ms(svc):
+    run_a_while(svc)
+    os.kill(svc.procs["vision"].pid, signal.SIGKILL)
+    t0 = time.monotonic()
+    dead = None
+    while dead is None and time.monotonic() - t0 < 1.0:
+        dead = svc.watch(0.005)
+    assert dead == "vision" and time.monotonic() - t0 < 0.1
+    assert svc._child_died(dead) == 1
+    expect_stop(svc, "vision_process_died")
+
+
+def cellctl(*args, env=None, **kw):
+    e = dict(os.environ, **(env or {}))
+    return subprocess.Popen([sys.executable, "-m", "cellctl.cli", *args], env=e,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
+
+
+def test_cellctl_run_three_cables_with_rendered_vision(tmp_path):
+    p = cellctl("run", "--cables", "3", "--first-seed", "1", "--data-dir", str(tmp_path))
+    out, err = p.communicate(timeout=120)
+    assert p.returncode == 0, err
+    lines = [json.loads(x) for x in out.splitlines()]
+    cables = [x for x in lines if x["event"] == "cable"]
+    assert [c["seed"] for c in cables] == [1, 2, 3]
+    assert all(c["outcome"] == "done" and c["seated_truth"] == 4 for c in cables)
+    assert {"cycle_time_s", "regrasps", "realigns", "fault"} <= set(cables[0])
+    assert lines[0]["event"] == "started" and lines[-1]["event"] == "stopped"
+
+
+def test_sigterm_mid_cable_stops_within_2_s(tmp_path):
+    p = cellctl("run", "--first-seed", "5", "--data-dir", str(tmp_path), env=TRUTH)
+    first = json.loads(p.stdout.readline())
+    assert first["event"] == "started"
+    time.sleep(1.0)
+    t0 = time.monotonic()
+    p.send_signal(signal.SIGTERM)
+    out, _ = p.communicate(timeout=10)
+    assert time.monotonic() - t0 < 2.0 and p.returncode == 0
+    lines = [json.loads(x) for x in out.splitlines()]
+    assert lines[-1]["event"] == "stopped"
+    assert any(x["event"] == "cable" and x["outcome"] == "stopped" for x in lines)
