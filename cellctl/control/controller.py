@@ -188,6 +188,10 @@ class TwoLevelController:
     # ---- one 1 kHz cycle ----------------------------------------------------------
     def step(self, t: float, q, qd, wires_px, gripper_closed: bool,
              wires_vel_px=None) -> ControlOutput:
+        """One cycle, in named stages: the state in → eq. (1) → the wires → the grasp
+        offset → groove blocking and the a-gates → eqs. (3)–(8) → hold still →
+        feed-forward limit → the gripper sequencer → ẍ_o → eqs. (9)–(12) → the
+        output stage."""
         out = self.out
         dt = self._dt_nominal if self._t_prev is None else t - self._t_prev
         if not dt > 0.0:
@@ -201,127 +205,40 @@ class TwoLevelController:
         if self._fault is not None:
             return self._faulted(out, t)
 
-        u, v, J, Jd, ud, vd = self._kinematics(q0, q1, q2, qd0, qd1, qd2)
+        u, v, J, Jd, ud, vd = self._kinematics(q0, q1, q2, qd0, qd1, qd2)   # eq. (1)
         self._update_wires(dt, wires_px, wires_vel_px)
-
-        st = self._st
         seq = self.seq
-        targets = self._grooves
         held = seq.held
-        hidx, hox, hoy = -1, 0.0, 0.0
-        manip = held is not None and seq.grip_ok[held]
-        if manip is not self._manip_seen:
-            # Manipulation starts (or ends): freeze the grasp offset x − x_i.
-            self._manip_seen = manip
-            if manip:
-                wp = self._wire_pos[held]
-                self._grasp_off0 = (u - wp[0], v - wp[1])
-                self._grasp_off[0], self._grasp_off[1] = self._grasp_off0
-        if manip:
-            hidx, (hox, hoy) = held, self._grasp_off0
-            if not self._seen[held]:
-                # The wire in shut jaws, not seen (under another wire, say): it goes where
-                # the jaws go. Held where last seen, it would fall behind the moving
-                # gripper and read as slipped out; slipping is seen, not assumed.
-                wp, wv = self._wire_pos[held], self._wire_vel[held]
-                og = self._grasp_off
-                wp[0], wp[1] = u - og[0], v - og[1]
-                wv[0], wv[1] = ud, vd
-            # Paper Sec. IV: "an offsetted desired position". The gripper holds the wire
-            # a few px from its tool point; aim the gripper so that the *wire* lands on
-            # x_di: x_di + (x − x_i), the grasp offset filtered over `grasp_offset_filter_s`.
-            k = dt / (self._tau_off + dt)
-            wp = self._wire_pos[held]
-            off = self._grasp_off
-            off[0] += k * (u - wp[0] - off[0])
-            off[1] += k * (v - wp[1] - off[1])
-            gx, gy = self._grooves[held]
-            targets = self._targets
-            targets[held] = (gx + off[0], gy + off[1])
-        # Grooves are blocked and cleared on the camera's time scale: look every 8 steps,
-        # and at once when eq. (8)'s target changes.
-        tgt = st.target
-        self._block_tick += 1
-        if self._block_tick >= 8 or tgt != self._block_target:
-            self._block_tick = 0
-            self._block_target = tgt
-            self._update_blocked(tgt, held)
-        if (seq.switches != self._gk_switches or self._block_version != self._gk_blocks
-                or self._seen_version != self._gk_seen):
-            self._gk_switches, self._gk_blocks = seq.switches, self._block_version
-            self._gk_seen = self._seen_version
-            self._compose_gates()
+        if held is not None or self._manip_seen:
+            targets, hidx, hox, hoy = self._grasp_offset(dt, held, u, v, ud, vd)
+        else:
+            targets, hidx, hox, hoy = self._grooves, -1, 0.0, 0.0
+        self._gates(held)
+        st = self._st
         evaluate(st, u, v, ud, vd, self._wire_pos, self._wire_vel, targets, self._home,
                  seq.grip_ok, self._a_gate, self._dI, self._kI, self._dII, self._kII,
-                 hidx, hox, hoy)
-        if targets is not self._grooves:
-            targets[held] = self._grooves[held]
-        # Eq. (8) prefers another wire while one is in the jaws: hold still while the
-        # sequencer decides to let go, so the held wire is dropped here rather than
-        # dragged on towards the new target (across other grooves).
-        # And while the valve closes, stay on the tip the gripper closed on: a jump of
-        # the measured tip (the gripper's silhouette creeping over it) must not move it.
+                 hidx, hox, hoy)                                          # eqs. (3)–(8)
         if held is not None:
-            freeze = seq.phase is Phase.CLOSE or (
-                st.target != held and seq.phase is Phase.MANIPULATE)
-            if freeze:
-                st.x_o[0], st.x_o[1] = self._freeze_at if self._frozen else (u, v)
-                st.xd_o[0] = st.xd_o[1] = 0.0
-                if not self._frozen:
-                    self._freeze_at = (u, v)
-        else:
-            freeze = False
-        if freeze is not self._frozen:
-            self._frozen = freeze
-            self._switches_seen = -1   # restart the ẍ_o filter
-        # The feed-forward ẋ_o is limited like sat(αΔx): inside a weight's transition
-        # band ẇ_i(x_di − x_i) of eq. (5) can reach 10⁴ px/s when the tip lags the gripper.
-        xdo0, xdo1 = st.xd_o
-        nff = xdo0 * xdo0 + xdo1 * xdo1
-        if nff > self._vff2:
-            f = math.sqrt(self._vff2 / nff)
-            xdo0 *= f
-            xdo1 *= f
-            st.xd_o[0], st.xd_o[1] = xdo0, xdo1
+            targets[held] = self._grooves[held]
+            self._hold_still(held, u, v)
+        elif self._frozen:
+            self._hold_still(held, u, v)
+        xdo0, xdo1 = self._limit_feedforward()
         target = st.target
         hx, hy = u - self._home[0], v - self._home[1]
         event = seq.update(t, u, v, math.sqrt(ud * ud + vd * vd), target, self._wire_pos,
                            self._grooves, self._known, st, gripper_closed,
                            hx * hx + hy * hy)
-
-        # ẍ_o: filtered difference of the analytic ẋ_o; restarted when a gate switches.
-        acc, prev = self._xddo, self._xdo_prev
-        if seq.switches != self._switches_seen:
-            self._switches_seen = seq.switches
-            acc[0] = acc[1] = 0.0
-        else:
-            if dt != self._acc_dt:
-                self._acc_dt, self._acc_k = dt, dt / (self._tau_acc + dt)
-            k = self._acc_k
-            am = self._acc_max
-            f0 = acc[0] + k * ((xdo0 - prev[0]) / dt - acc[0])
-            f1 = acc[1] + k * ((xdo1 - prev[1]) / dt - acc[1])
-            acc[0] = am if f0 > am else (-am if f0 < -am else f0)
-            acc[1] = am if f1 > am else (-am if f1 < -am else f1)
-        prev[0], prev[1] = xdo0, xdo1
-
+        self._filter_xo_accel(dt, xdo0, xdo1)
         if seq.fault is not None:
             self._fault = seq.fault
             return self._faulted(out, t)
         r = sliding_torque(self.gains, self._arm, q1, q2, qd0, qd1, qd2, u, v, J, Jd, ud, vd,
-                           st.x_o, st.xd_o, self._xddo)
-        # Output stage: a non-finite value anywhere is a fault (zero torque, latched);
-        # otherwise each axis is clipped to ±tau_max on its own, as a drive does.
-        t0_, t1_, t2_ = r[0], r[1], r[2]
-        chk = t0_ + t1_ + t2_
-        if chk - chk != 0.0:
+                           st.x_o, st.xd_o, self._xddo)                   # eqs. (9)–(12)
+        tau = self._limit_torque(r)
+        if tau is None:
             self._fault = "nonfinite_torque"
             return self._faulted(out, t)
-        m0, m1, m2 = self._tau_max
-        tau = ((m0 if t0_ > m0 else (-m0 if t0_ < -m0 else t0_)),
-               (m1 if t1_ > m1 else (-m1 if t1_ < -m1 else t1_)),
-               (m2 if t2_ > m2 else (-m2 if t2_ < -m2 else t2_)))
-
         out.tau_nm = tau
         out._sliding = r
         out.grip = seq.grip
@@ -336,6 +253,126 @@ class TwoLevelController:
         out.event = event
         out.fault = None
         return out
+
+    # ---- the stages of step() --------------------------------------------------------
+    def _grasp_offset(self, dt: float, held: int | None, u: float, v: float, ud: float,
+                      vd: float) -> tuple[list, int, float, float]:
+        """The held wire's offset from the tool point; returns the targets of eq. (5)
+        (the held wire's groove shifted by the offset) and eq. (3)'s grasp point.
+
+        Paper Sec. IV: "an offsetted desired position". The jaws hold the wire a few px
+        from the tool point: the gripper is aimed so that the *wire* lands on x_di, at
+        x_di + (x − x_i) filtered over `grasp_offset_filter_s`; eq. (3) is evaluated at
+        the grasp point, the tool point less the offset frozen when manipulation began."""
+        seq = self.seq
+        manip = held is not None and seq.grip_ok[held]
+        if manip is not self._manip_seen:
+            self._manip_seen = manip
+            if manip:
+                wp = self._wire_pos[held]
+                self._grasp_off0 = (u - wp[0], v - wp[1])
+                self._grasp_off[0], self._grasp_off[1] = self._grasp_off0
+        if not manip:
+            return self._grooves, -1, 0.0, 0.0
+        off = self._grasp_off
+        wp = self._wire_pos[held]
+        if not self._seen[held]:
+            # The wire in shut jaws, not seen (under another wire, say): it goes where
+            # the jaws go. Held where last seen, it would fall behind the moving gripper
+            # and read as slipped out; slipping is seen, not assumed.
+            wv = self._wire_vel[held]
+            wp[0], wp[1] = u - off[0], v - off[1]
+            wv[0], wv[1] = ud, vd
+        k = dt / (self._tau_off + dt)
+        off[0] += k * (u - wp[0] - off[0])
+        off[1] += k * (v - wp[1] - off[1])
+        gx, gy = self._grooves[held]
+        targets = self._targets
+        targets[held] = (gx + off[0], gy + off[1])
+        hox, hoy = self._grasp_off0
+        return targets, held, hox, hoy
+
+    def _gates(self, held: int | None) -> None:
+        """Groove blocking and the a-gates of eq. (8). Grooves are blocked and cleared
+        on the camera's time scale: a look every 8 steps, and at once when eq. (8)'s
+        target changes; the gates are recomposed only when an input to them changed."""
+        tgt = self._st.target
+        self._block_tick += 1
+        if self._block_tick >= 8 or tgt != self._block_target:
+            self._block_tick = 0
+            self._block_target = tgt
+            self._update_blocked(tgt, held)
+        seq = self.seq
+        if (seq.switches != self._gk_switches or self._block_version != self._gk_blocks
+                or self._seen_version != self._gk_seen):
+            self._gk_switches, self._gk_blocks = seq.switches, self._block_version
+            self._gk_seen = self._seen_version
+            self._compose_gates()
+
+    def _hold_still(self, held: int | None, u: float, v: float) -> None:
+        """x_o frozen where the gripper is, while a held wire must not move.
+
+        Eq. (8) prefers another wire while one is in the jaws: hold still while the
+        sequencer decides to let go, so the held wire is dropped here rather than
+        dragged on towards the new target (across other grooves). And while the valve
+        closes, stay on the tip the gripper closed on: a jump of the measured tip (the
+        gripper's silhouette creeping over it) must not move it."""
+        st = self._st
+        freeze = False
+        if held is not None:
+            phase = self.seq.phase
+            freeze = phase is Phase.CLOSE or (st.target != held and phase is Phase.MANIPULATE)
+            if freeze:
+                st.x_o[0], st.x_o[1] = self._freeze_at if self._frozen else (u, v)
+                st.xd_o[0] = st.xd_o[1] = 0.0
+                if not self._frozen:
+                    self._freeze_at = (u, v)
+        if freeze is not self._frozen:
+            self._frozen = freeze
+            self._switches_seen = -1   # restart the ẍ_o filter
+
+    def _limit_feedforward(self) -> tuple[float, float]:
+        """|ẋ_o| limited like sat(αΔx): inside a weight's transition band
+        ẇ_i(x_di − x_i) of eq. (5) reaches 10⁴ px/s when the tip lags the gripper."""
+        xd_o = self._st.xd_o
+        xdo0, xdo1 = xd_o
+        nff = xdo0 * xdo0 + xdo1 * xdo1
+        if nff > self._vff2:
+            f = math.sqrt(self._vff2 / nff)
+            xdo0 *= f
+            xdo1 *= f
+            xd_o[0], xd_o[1] = xdo0, xdo1
+        return xdo0, xdo1
+
+    def _filter_xo_accel(self, dt: float, xdo0: float, xdo1: float) -> None:
+        """ẍ_o for q̈_r: the filtered difference of the analytic ẋ_o, clamped, and
+        restarted when a gate switches (a switch is a step in x_o, not a derivative)."""
+        acc, prev = self._xddo, self._xdo_prev
+        if self.seq.switches != self._switches_seen:
+            self._switches_seen = self.seq.switches
+            acc[0] = acc[1] = 0.0
+        else:
+            if dt != self._acc_dt:
+                self._acc_dt, self._acc_k = dt, dt / (self._tau_acc + dt)
+            k = self._acc_k
+            am = self._acc_max
+            f0 = acc[0] + k * ((xdo0 - prev[0]) / dt - acc[0])
+            f1 = acc[1] + k * ((xdo1 - prev[1]) / dt - acc[1])
+            acc[0] = am if f0 > am else (-am if f0 < -am else f0)
+            acc[1] = am if f1 > am else (-am if f1 < -am else f1)
+        prev[0], prev[1] = xdo0, xdo1
+
+    def _limit_torque(self, r: tuple) -> tuple[float, float, float] | None:
+        """The output stage: None for a non-finite torque (the caller latches the
+        fault); otherwise each axis clipped to ±tau_max on its own, as a drive does."""
+        t0_, t1_, t2_ = r[0], r[1], r[2]
+        chk = t0_ + t1_ + t2_
+        if chk - chk != 0.0:
+            return None
+        m0, m1, m2 = self._tau_max
+        return ((m0 if t0_ > m0 else (-m0 if t0_ < -m0 else t0_)),
+                (m1 if t1_ > m1 else (-m1 if t1_ < -m1 else t1_)),
+                (m2 if t2_ > m2 else (-m2 if t2_ < -m2 else t2_)))
 
     def _compose_gates(self) -> None:
         """One a-gate per wire from the sequencer's hold/defer and the blocked marks.

@@ -115,97 +115,120 @@ class GripSequencer:
     def update(self, t: float, x: float, y: float, speed: float, target: int | None,
                wires: list, grooves: list, known: list, st: CompositeState,
                gripper_closed: bool, home_dist2: float) -> tuple | None:
-        """Advance one step; returns a (Decision, wire) the step made, or None."""
-        cfg = self.cfg
-        event = None
+        """Advance one step; returns a (Decision, wire) the step made, or None.
+
+        First the bookkeeping every phase shares (wires seen for the first time, seated
+        wires that escaped), then the phase's own step."""
         if not self.all_seen:
-            for i in range(self.n):
-                if known[i] and not self.seen[i]:
-                    # A wire first seen inside its groove region counts as already aligned.
-                    self.seen[i] = True
-                    self.seated[i] = st.raw_a[i] < 0.5
-                    self.switches += 1      # the a-gates depend on what is seated
-            self.all_seen = all(self.seen)
+            self._first_sightings(known, st)
         # Escapes need a_j above ½ for escape_window_s (30 ms): a look every 4 steps
         # is as good, and the scan over every seated wire is the sequencer's costliest part.
         self._esc_tick += 1
+        escaped = None
         if self._esc_tick >= 4 or self.phase is Phase.MANIPULATE:
             self._esc_tick = 0
             escaped = self._escapes(t, st, x, y, grooves)
-        else:
-            escaped = None
-        if escaped is not None:
-            event = (Decision.ESCAPED, escaped)
-        at_rest = speed <= cfg.rest_speed_px_s
+        event = (Decision.ESCAPED, escaped) if escaped is not None else None
+        at_rest = speed <= self.cfg.rest_speed_px_s
         ph = self.phase
-
         if ph is Phase.CLOSE:
-            i = self.held
-            if self._outranked(t, target):
-                self._let_go(t, Phase.RECOVER)
-                return event or (Decision.REALIGN, i)
-            if t - self.t_mark >= cfg.close_time_s and gripper_closed:
-                self.grip_ok[i] = True
-                self.hold[i] = True
-                self.switches += 1
-                self.phase = Phase.MANIPULATE
-                self.lost_since = None
-                return (Decision.GRASPED, i)
-            if t - self.t_mark > 10.0 * cfg.close_time_s + 0.2:
-                # The gripper never reported closed: open and try again.
-                self._let_go(t, Phase.RECOVER)
-                return (Decision.LOST_GRIP, i)
-            return event
-
+            return self._closing(t, target, gripper_closed, event)
         if ph is Phase.MANIPULATE:
-            i = self.held
-            if self._outranked(t, target):
-                self._let_go(t, Phase.RECOVER)
-                return event or (Decision.REALIGN, i)
-            if st.raw_w[i] < 0.5:
-                if self.lost_since is None:
-                    self.lost_since = t
-                elif t - self.lost_since >= cfg.lost_window_s:
-                    self._let_go(t, Phase.RECOVER)
-                    self.losses[i] += 1
-                    if self.losses[i] > cfg.max_regrasps:
-                        # The wire keeps slipping (out of reach, damaged, caught): stop
-                        # rather than loop; the supervisor reports it to the operator.
-                        self.fault = f"regrasp_limit:{i}"
-                    return (Decision.LOST_GRIP, i)
-            else:
-                self.lost_since = None
-            wx, wy = wires[i]
-            gx, gy = grooves[i]
-            ex, ey = wx - gx, wy - gy
-            if ex * ex + ey * ey <= self.seat_r2 and at_rest:
-                self.grip = False
-                self.phase = Phase.RELEASE
-                self.t_mark = t
-            return event
-
+            return self._manipulating(t, target, wires, grooves, st, at_rest, event)
         if ph is Phase.RELEASE:
-            i = self.held
-            if t - self.t_mark >= cfg.open_time_s and not gripper_closed:
-                # The target this step was chosen with the hold gate still on: the next
-                # grasp is decided next step, by eq. (8) without it.
-                self.seated[i] = True
-                self.seats[i] += 1
-                if self.seats[i] > cfg.max_regrasps + 1:
-                    # Released at its groove again and again, yet it never stays (groove
-                    # blocked or damaged, wire too short): stop instead of looping.
-                    self.fault = f"reseat_limit:{i}"
-                self._let_go(t, Phase.GRASP)
-                return (Decision.SEATED, i)
+            return self._releasing(t, gripper_closed, event)
+        if ph is Phase.RECOVER and not self._recovered(t, gripper_closed):
             return event
+        return self._free(t, x, y, target, wires, known, at_rest, home_dist2, event)
 
-        if ph is Phase.RECOVER:
-            if t - self.t_mark >= cfg.open_time_s and not gripper_closed:
-                self.phase = Phase.GRASP
-            else:
-                return event
+    def _first_sightings(self, known: list, st: CompositeState) -> None:
+        for i in range(self.n):
+            if known[i] and not self.seen[i]:
+                # A wire first seen inside its groove region counts as already aligned.
+                self.seen[i] = True
+                self.seated[i] = st.raw_a[i] < 0.5
+                self.switches += 1      # the a-gates depend on what is seated
+        self.all_seen = all(self.seen)
 
-        # Gripper open, nothing held: eq. (8) chooses where to go.
+    # ---- one method per phase --------------------------------------------------------
+    def _closing(self, t: float, target: int | None, gripper_closed: bool,
+                 event: tuple | None) -> tuple | None:
+        """CLOSE: the valve is closing on the target's tip."""
+        cfg, i = self.cfg, self.held
+        if self._outranked(t, target):
+            self._let_go(t, Phase.RECOVER)
+            return event or (Decision.REALIGN, i)
+        if t - self.t_mark >= cfg.close_time_s and gripper_closed:
+            self.grip_ok[i] = True
+            self.hold[i] = True
+            self.switches += 1
+            self.phase = Phase.MANIPULATE
+            self.lost_since = None
+            return (Decision.GRASPED, i)
+        if t - self.t_mark > 10.0 * cfg.close_time_s + 0.2:
+            # The gripper never reported closed: open and try again.
+            self._let_go(t, Phase.RECOVER)
+            return (Decision.LOST_GRIP, i)
+        return event
+
+    def _manipulating(self, t: float, target: int | None, wires: list, grooves: list,
+                      st: CompositeState, at_rest: bool, event: tuple | None) -> tuple | None:
+        """MANIPULATE: the held wire is carried to its groove; lost, outranked or there."""
+        cfg, i = self.cfg, self.held
+        if self._outranked(t, target):
+            self._let_go(t, Phase.RECOVER)
+            return event or (Decision.REALIGN, i)
+        if st.raw_w[i] < 0.5:
+            if self.lost_since is None:
+                self.lost_since = t
+            elif t - self.lost_since >= cfg.lost_window_s:
+                self._let_go(t, Phase.RECOVER)
+                self.losses[i] += 1
+                if self.losses[i] > cfg.max_regrasps:
+                    # The wire keeps slipping (out of reach, damaged, caught): stop
+                    # rather than loop; the supervisor reports it to the operator.
+                    self.fault = f"regrasp_limit:{i}"
+                return (Decision.LOST_GRIP, i)
+        else:
+            self.lost_since = None
+        wx, wy = wires[i]
+        gx, gy = grooves[i]
+        ex, ey = wx - gx, wy - gy
+        if ex * ex + ey * ey <= self.seat_r2 and at_rest:
+            self.grip = False
+            self.phase = Phase.RELEASE
+            self.t_mark = t
+        return event
+
+    def _releasing(self, t: float, gripper_closed: bool, event: tuple | None
+                   ) -> tuple | None:
+        """RELEASE: at the groove, the valve opening, the gripper held still."""
+        cfg, i = self.cfg, self.held
+        if t - self.t_mark >= cfg.open_time_s and not gripper_closed:
+            # The target this step was chosen with the hold gate still on: the next
+            # grasp is decided next step, by eq. (8) without it.
+            self.seated[i] = True
+            self.seats[i] += 1
+            if self.seats[i] > cfg.max_regrasps + 1:
+                # Released at its groove again and again, yet it never stays (groove
+                # blocked or damaged, wire too short): stop instead of looping.
+                self.fault = f"reseat_limit:{i}"
+            self._let_go(t, Phase.GRASP)
+            return (Decision.SEATED, i)
+        return event
+
+    def _recovered(self, t: float, gripper_closed: bool) -> bool:
+        """RECOVER: the valve opening after a lost wire or to re-align; done when open."""
+        if t - self.t_mark >= self.cfg.open_time_s and not gripper_closed:
+            self.phase = Phase.GRASP
+            return True
+        return False
+
+    def _free(self, t: float, x: float, y: float, target: int | None, wires: list,
+              known: list, at_rest: bool, home_dist2: float, event: tuple | None
+              ) -> tuple | None:
+        """Gripper open, nothing held (GRASP, HOME, WAIT): eq. (8) chooses where to go;
+        close when on the target's tip and nearly at rest."""
         if target is None:
             self.phase = Phase.HOME
             if not self.home_reported and home_dist2 <= 4.0 and at_rest:
