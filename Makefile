@@ -1,4 +1,4 @@
-# Two entry points (DESIGN.md 3.1): `make run` and `make test`, each on a fresh machine.
+# Two entry points (docs/design.md 3.1): `make run` and `make test`, each on a fresh machine.
 VENV    ?= .venv
 PYTHON  ?= python3
 PY      := $(VENV)/bin/python
@@ -12,11 +12,9 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet -e '.[test]'
 	touch $(STAMP)
 
-# The long-running service does not exist yet: until it does, `make run` runs one
-# closed-loop simulation of the paper's experiment 1 and prints its JSON summary.
+# The cell service on the embedded simulated cell, until Ctrl-C (a controlled stop).
 run: $(STAMP)
-	@echo "make run: the service is not built yet; running 'cellctl sim exp1 --json' instead"
-	$(VENV)/bin/cellctl sim exp1 --json
+	$(VENV)/bin/cellctl run
 
 test: $(STAMP)
 	$(VENV)/bin/ruff check .

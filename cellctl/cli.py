@@ -1,4 +1,4 @@
-"""`cellctl` command line (DESIGN.md 3.1)."""
+"""`cellctl` command line (docs/design.md 3.1)."""
 
 from __future__ import annotations
 
@@ -134,7 +134,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     v = sub.add_parser("vision", help="wire-tip detection in image files, colour teach-in")
     vsub = v.add_subparsers(dest="vision_cmd", required=True)
-    d = vsub.add_parser("detect", help="wire tips in image files (DESIGN.md 3.3)")
+    d = vsub.add_parser("detect", help="wire tips in image files (docs/design.md 3.3)")
     d.add_argument("images", nargs="+", metavar="IMAGE")
     d.add_argument("--config", default=str(DEFAULT_CONFIG))
     d.add_argument("--recipe", default=None)

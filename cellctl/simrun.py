@@ -1,4 +1,4 @@
-"""`cellctl sim SCENARIO`: one closed-loop run of the simulated cell (DESIGN.md 3.1, 3.2).
+"""`cellctl sim SCENARIO`: one closed-loop run of the simulated cell (docs/design.md 3.1, 3.2).
 
 Each 1 ms: camera frames due by now reach the estimator → the estimator predicts
 tips at now → TwoLevelController.step → torque and gripper to the world → one

@@ -1,4 +1,4 @@
-"""The driver contract (DESIGN.md 5): a ros2_control-like lifecycle, and the cyclic
+"""The driver contract (docs/design.md 5): a ros2_control-like lifecycle, and the cyclic
 part called only from the control loop. Faults are data in what `read` returns; an
 unrecoverable fault raises a DriverError subclass.
 

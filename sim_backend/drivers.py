@@ -1,4 +1,4 @@
-"""The simulated cell behind the driver contract (DESIGN.md 5): `motion: sim` and
+"""The simulated cell behind the driver contract (docs/design.md 5): `motion: sim` and
 `gripper: sim`, as ros2_control's mock components stand behind the real interface.
 
 The MuJoCo step is inside `SimMotion.write`: the control loop's write is what moves

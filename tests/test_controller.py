@@ -1,4 +1,4 @@
-"""TwoLevelController: the API of DESIGN.md 3.4 and properties of the output stage."""
+"""TwoLevelController: the API of docs/design.md 3.4 and properties of the output stage."""
 
 import math
 

@@ -3,7 +3,7 @@
 The state is varied every step along a closed-loop trajectory recorded from the
 nominal model (so every branch of the weights and the sequencer is exercised),
 and each step is timed alone with perf_counter_ns. The garbage collector is
-frozen, as in the 1 kHz loop (DESIGN.md 4).
+frozen, as in the 1 kHz loop (docs/design.md 4).
 """
 
 from __future__ import annotations

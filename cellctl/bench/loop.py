@@ -1,5 +1,5 @@
 """`cellctl bench loop`: the 1 kHz loop under the full simulated service, and a C
-`clock_nanosleep` loop built on the spot, in the same run (DESIGN.md 3.6).
+`clock_nanosleep` loop built on the spot, in the same run (docs/design.md 3.6).
 
 1. `cellctl run`'s service on the simulated cell (control process at its real-time
    settings, vision process rendering and detecting every frame at 60 fps,

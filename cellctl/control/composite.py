@@ -13,7 +13,7 @@ catches a tip up to a capture radius off its centre; measured from the tool poin
 such a wire would sit in w_i's transition band for the whole move.
 
 Two gates, set by the gripper sequencer, hold the transitions that the paper's
-weights would otherwise make before the valve has switched (DESIGN.md 7):
+weights would otherwise make before the valve has switched (docs/design.md 7):
 `grip_ok[i]` False keeps w_i = 0 (grasping, not manipulating, until the gripper is
 closed). `a_gate[i]` overrides eq. (7): HOLD keeps a_i = 1 (wire i stays the target
 until it is released); SKIP sets a_i = 0 — wire i's groove is occupied by another

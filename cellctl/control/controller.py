@@ -1,4 +1,4 @@
-"""TwoLevelController: the paper's controller as a library (DESIGN.md 3.4).
+"""TwoLevelController: the paper's controller as a library (docs/design.md 3.4).
 
 One `step()` is one 1 kHz cycle: read (q, q̇, wire tips, gripper state) → eqs. (3)–(12)
 → gripper sequencing → output stage. The hot path is plain float arithmetic on
@@ -32,7 +32,7 @@ class ControlOutput:
     """One step's result, as public named fields.
 
     The hot path stores plain floats and tuples (`tau_nm`, `x_px`, ...); the array
-    attributes of DESIGN.md 3.4 (`tau`, `x`, `x_o`, `xd_o`, `w`, `a`, `s`) are built
+    attributes of docs/design.md 3.4 (`tau`, `x`, `x_o`, `xd_o`, `w`, `a`, `s`) are built
     as fresh numpy arrays when read. The object itself is reused by the next step:
     `copy()` keeps a snapshot."""
 

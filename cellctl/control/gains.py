@@ -8,7 +8,7 @@ that the paper's figures can be reproduced in shape.
 `tuned`: our defaults for the SCARA of config/sim.yaml (20 px/mm, J ≈ 9·10³ px/rad):
 - α = 15 /s with the commanded image speed limited to 1500 px/s (75 mm/s): a move
   settles in ~0.3 s instead of the paper's ~4 s, and the camera's lag (speed × 25 ms)
-  stays within the grasp region δ_I, where DESIGN.md 7 warns it would not at 2000 px/s.
+  stays within the grasp region δ_I, where docs/design.md 7 warns it would not at 2000 px/s.
 - K_s ≈ M(q)·50 /s per axis: the sliding surface converges in ~20 ms, well under the
   camera period, and K_s·dt ≪ 2 so the 1 kHz discretisation stays stable.
 - K_p = 3·10⁻⁷ N·m·rad/px²: Jᵀ K_p Δx ≈ 1 N·m at 400 px, a spring that helps without

@@ -4,7 +4,7 @@ The paper's weights switch x_o the moment a region is entered; a solenoid grippe
 needs time. The sequencer therefore
 - closes only when the gripper is on the target's tip (≤ close_radius) and nearly at
   rest, and lets eq. (5) switch to manipulation (grip_ok) only after the valve's
-  closing time (DESIGN.md 7: a gripper that closes while moving misses the wire);
+  closing time (docs/design.md 7: a gripper that closes while moving misses the wire);
 - keeps the held wire the target (hold, a_i = 1) until it is at its groove and the
   valve has opened, so the gripper does not carry it away from the groove;
 - opens and re-grasps when w_i (eq. 4) stays below ½ for lost_window_s: the wire

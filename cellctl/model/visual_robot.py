@@ -89,7 +89,7 @@ class VisualRobot:
         return (u, v, (J00, J01, J02, J10, J11, J12), (Jd00, Jd01, Jd02, Jd10, Jd11, Jd12),
                 fx * xnd, fy * ynd)
 
-    # ---- the DESIGN.md 3.4 model API (numpy, for everyone but the hot path) ----
+    # ---- the docs/design.md 3.4 model API (numpy, for everyone but the hot path) ----
     def _k(self, q, qd=(0.0, 0.0, 0.0)):
         q = [float(v) for v in q]
         qd = [float(v) for v in qd]

@@ -1,4 +1,4 @@
-"""The shared-memory channels of the service, one writer each (DESIGN.md 4).
+"""The shared-memory channels of the service, one writer each (docs/design.md 4).
 
 | channel | writer → readers | what |
 |---|---|---|

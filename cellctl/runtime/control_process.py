@@ -184,11 +184,14 @@ class ControlProcess:
                 book.regrasps += 1
             elif kind is Decision.ESCAPED:
                 book.realigns += 1
-            elif kind is Decision.HOME and book.active and all(self.ctrl.seated):
+            elif kind is Decision.HOME and book.active:
+                # Eq. (8) chose x_r: every a_i = 0, every wire seen inside its groove
+                # region — the cable is aligned (on the simulated cell `seated_truth`
+                # in the record says what the world holds)
                 self._finish("done", None)
         self._take_fault()
         if book.active and self.t >= self.max_time_s:
-            f = Fault("timeout", self.t)
+            f = Fault("timeout", self.t, recorder=loop.recorder.snapshot())
             loop.cable_fault = f
             loop.end_cable(self.cell.world.data.qpos[0:3].tolist())
             self._publish_fault(f)

@@ -1,6 +1,6 @@
 """Real-time set-up of the control process and its absolute-deadline clock.
 
-`make_realtime()` asks for what DESIGN.md 4 lists — SCHED_FIFO at the configured
+`make_realtime()` asks for what docs/design.md 4 lists — SCHED_FIFO at the configured
 priority, one CPU, locked memory, the smallest timer slack, shallow idle states
 (PM QoS), the garbage collector frozen — and reports what it got: where the kernel
 refuses (no root, no CAP_SYS_NICE, a container), the service runs on and says so in a

@@ -99,7 +99,7 @@ class CellService:
         self.stop_requested = False
         self._state = np.zeros(state_layout(self.n).size)
         self._fault_seq = 0
-        self.log = opts.log or (lambda d: print(json.dumps(d), flush=True))
+        self.log = opts.log or _print_line
         seed0 = opts.first_seed
         self.first_seed = seed0 if seed0 is not None else random.randrange(1, 2**31)
         self.next_seed = self.first_seed
@@ -242,7 +242,10 @@ class CellService:
             self._fault_seq = seq
             f = Fault.decode(st[self._off("fault_code")], st[self._off("fault_arg")],
                              st[self._off("fault_t")])
-            if f is not None:
+            if f is not None and f.name == "stop_requested":
+                # asked for, not a fault: no flight recorder to keep
+                self.log({"event": "stop", "t_s": round(f.t_s, 4), "reason": f.meaning})
+            elif f is not None:
                 sf = ServiceFault(f, self._save_recorder(f))
                 self.faults.append(sf)
                 new_f.append(sf)
@@ -310,6 +313,13 @@ class CellService:
             self.faults.append(sf)
             self.log(sf.as_json())
         return 1
+
+
+def _print_line(d: dict) -> None:
+    """One structured line on stdout: the event first, then the UTC time."""
+    now = time.time()
+    stamp = time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime(now)) + f".{int(now % 1 * 1e3):03d}Z"
+    print(json.dumps({"event": d.get("event"), "time": stamp, **d}), flush=True)
 
 
 def _join(p: subprocess.Popen, timeout_s: float) -> None:

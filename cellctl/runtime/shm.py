@@ -5,7 +5,7 @@ counter and named float64 fields. One process writes it, any number read it, as 
 seqlock: the writer makes the counter odd, writes, makes it even; a reader copies
 the fields and keeps the copy only if the counter was even and unchanged around the
 copy. The writer never waits; a reader that meets a write in progress keeps its
-previous copy (`read` returns False) instead of waiting (DESIGN.md 4).
+previous copy (`read` returns False) instead of waiting (docs/design.md 4).
 
 x86-64 keeps stores in program order, and numpy writes are plain stores, so the
 counter's change is seen after the fields it guards. Integers travel as float64

@@ -18,7 +18,7 @@ OPENCV_DEMOSAIC = {
     "BayerGB8": cv2.COLOR_BayerGR2BGR,
     "BayerGR8": cv2.COLOR_BayerGB2BGR,
 }
-# CLI spelling (DESIGN.md 3.1): --bayer BG|RG|GB|GR
+# CLI spelling (docs/design.md 3.1): --bayer BG|RG|GB|GR
 SHORT = {"BG": "BayerBG8", "RG": "BayerRG8", "GB": "BayerGB8", "GR": "BayerGR8"}
 # (row, col) of B and R in the 2×2 cell of each GenICam pattern; G are the other two
 _BR = {"BayerBG8": ((0, 0), (1, 1)), "BayerRG8": ((1, 1), (0, 0)),

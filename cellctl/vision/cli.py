@@ -1,4 +1,4 @@
-"""`cellctl vision detect` and `cellctl vision teach` (DESIGN.md 3.1, 3.3)."""
+"""`cellctl vision detect` and `cellctl vision teach` (docs/design.md 3.1, 3.3)."""
 
 from __future__ import annotations
 

@@ -3,7 +3,7 @@
 Per wire an α-β filter on the image position, driven by the camera's own capture
 timestamps: a detection that arrives 15 ms late still updates the state as of the
 moment it was exposed, and `predict(t)` extrapolates to the control instant, so
-the latency is compensated rather than seen as lag (DESIGN.md 7). A detection farther
+the latency is compensated rather than seen as lag (docs/design.md 7). A detection farther
 than `gate_px` from the prediction is held back: something may be covering part of
 the wire (another wire carried across it, the gripper). Only when `confirm_frames`
 detections in a row agree on the new place is the track restarted there (the wire

@@ -1,4 +1,4 @@
-"""Wire-tip detection in camera frames (DESIGN.md 3.3).
+"""Wire-tip detection in camera frames (docs/design.md 3.3).
 
 For each frame: (1) 2×2-bin the Bayer cells of the region needed (no demosaicing);
 (2) normalise by the table and convert to Lab (cellctl.vision.colors); (3) segment
