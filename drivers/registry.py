@@ -17,8 +17,10 @@ BUILTIN = {
     "camera": {"pylon": "drivers.camera_pylon:PylonCamera",
                "file": "drivers.camera_file:FileCamera",
                "sim": "drivers.camera_sim:SimCamera"},
-    "motion": {"sim": "sim_backend.drivers:SimMotion"},
-    "gripper": {"sim": "sim_backend.drivers:SimGripper"},
+    "motion": {"sim": "sim_backend.drivers:SimMotion",
+               "motioncard": "drivers.motioncard:MotionCard"},
+    "gripper": {"sim": "sim_backend.drivers:SimGripper",
+                "motioncard": "drivers.motioncard:MotionCardGripper"},
 }
 
 
