@@ -22,9 +22,9 @@ import ctypes
 import math
 import threading
 import time
-from dataclasses import dataclass
 from typing import ClassVar
 
+from drivers.axes import AxisUnits
 from drivers.base import GripperDriver, GripperState, JointState, MotionDriver, MotionFault
 from drivers.errors import DeviceNotFound, DriverConfigError, DriverNotAvailable
 
@@ -33,53 +33,6 @@ MC_OK = 0
 ST_ENABLED, ST_AMP_FAULT, ST_ENCODER_FAULT, ST_WATCHDOG, ST_ESTOP = 0x1, 0x2, 0x4, 0x8, 0x10
 ERRORS = {-1: "bad argument", -2: "cannot open", -3: "I/O error", -4: "card fault",
           -5: "not allowed now"}
-
-
-@dataclass(frozen=True)
-class AxisSpec:
-    """One axis' units (validated when the driver is built)."""
-
-    counts_per_rev: float
-    gear_ratio: float = 1.0
-    direction: int = 1
-    kind: str = "revolute"          # or "prismatic"
-    lead_m: float = 0.0             # prismatic: metres per screw revolution
-
-    @classmethod
-    def from_options(cls, i: int, d: dict) -> AxisSpec:
-        known = {"counts_per_rev", "gear_ratio", "direction", "kind", "lead_m"}
-        unknown = set(d) - known
-        if unknown:
-            raise DriverConfigError(f"motioncard axes[{i}]: unknown option(s) "
-                                    f"{', '.join(sorted(unknown))} "
-                                    f"(options: {', '.join(sorted(known))})")
-        try:
-            a = cls(**{k: d[k] for k in d})
-        except TypeError as e:
-            raise DriverConfigError(f"motioncard axes[{i}]: {e}") from None
-        problems = []
-        if not (isinstance(a.counts_per_rev, int | float) and a.counts_per_rev > 0):
-            problems.append("counts_per_rev must be a positive number")
-        if not (isinstance(a.gear_ratio, int | float) and a.gear_ratio > 0):
-            problems.append("gear_ratio must be a positive number")
-        if a.direction not in (1, -1):
-            problems.append("direction must be 1 or -1")
-        if a.kind not in ("revolute", "prismatic"):
-            problems.append("kind must be revolute or prismatic")
-        if a.kind == "prismatic" and not (isinstance(a.lead_m, int | float) and a.lead_m > 0):
-            problems.append("a prismatic axis needs lead_m > 0 (metres per revolution)")
-        if problems:
-            raise DriverConfigError(f"motioncard axes[{i}]: {'; '.join(problems)}")
-        return a
-
-    def joint_per_count(self) -> float:
-        per_rev = 2.0 * math.pi if self.kind == "revolute" else self.lead_m
-        return self.direction * per_rev / (self.counts_per_rev * self.gear_ratio)
-
-    def motor_per_joint_torque(self) -> float:
-        if self.kind == "revolute":
-            return self.direction / self.gear_ratio
-        return self.direction * self.lead_m / (2.0 * math.pi * self.gear_ratio)
 
 
 class _Card:
@@ -179,7 +132,7 @@ class MotionCard(MotionDriver):
             raise DriverConfigError(f"motioncard: `axes` must list {self.n_axes} axes, each "
                                     "{counts_per_rev, gear_ratio, direction, kind, lead_m}")
         self.library, self.options = str(library), str(options)
-        self.specs = [AxisSpec.from_options(i, a if isinstance(a, dict) else {})
+        self.specs = [AxisUnits.from_options(f"motioncard axes[{i}]", a)
                       for i, a in enumerate(axes)]
         self._k = [s.joint_per_count() for s in self.specs]
         self._m = [s.motor_per_joint_torque() for s in self.specs]

@@ -18,9 +18,11 @@ BUILTIN = {
                "file": "drivers.camera_file:FileCamera",
                "sim": "drivers.camera_sim:SimCamera"},
     "motion": {"sim": "sim_backend.drivers:SimMotion",
-               "motioncard": "drivers.motioncard:MotionCard"},
+               "motioncard": "drivers.motioncard:MotionCard",
+               "canopen402": "drivers.canopen402:Canopen402"},
     "gripper": {"sim": "sim_backend.drivers:SimGripper",
-                "motioncard": "drivers.motioncard:MotionCardGripper"},
+                "motioncard": "drivers.motioncard:MotionCardGripper",
+                "cia401": "drivers.cia401:Cia401Valve"},
 }
 
 

@@ -1,0 +1,514 @@
+"""`canopen402`: CiA 402 drives in cyclic synchronous torque mode (0x6060 = 10) over
+python-can + canopen, on any python-can interface the config names (`socketcan` on
+the cell, `remote` for hardware-in-the-loop, `virtual` in tests).
+
+configure() — nothing is assumed, everything is read back:
+  the bus is opened; every drive is put PRE-OPERATIONAL and must answer an SDO read of
+  its device type (profile 402); each commissioning value (mode 10, producer
+  heartbeat 0x1017, consumer heartbeat 0x1016 on the master's heartbeat, quick-stop
+  option, max torque, the config's own `sdo:` values) is written over SDO and read
+  back — a timeout, an abort or a different value fails configure naming the node,
+  the object and the value; the PDO mapping (RPDO1: controlword + target torque;
+  TPDO1: statusword + position + torque; TPDO2: velocity, all on SYNC) is written and
+  read back entry by entry; the rated torque comes from the config or 0x6076.
+activate() — NMT OPERATIONAL, then the CiA 402 state machine to OPERATION ENABLED
+  (fault reset, shutdown, switch on, enable operation), each step checked in 0x6041.
+write(t, tau) — each tick: one RPDO per drive (controlword, torque in per mille of
+  the rated torque), then SYNC, and the master's heartbeat every
+  `master_heartbeat_ms`: the drives consume it, so a master that goes silent (the
+  loop stalls, the process dies) stops them. Sent straight on the bus, no lock, no SDO.
+read(t) — the newest TPDO values the bus listener stored, with their age; a cycle
+  whose TPDOs have not arrived yet is counted late, never waited for.
+Faults, as named flags: a drive in FAULT (statusword bit 3), a drive that left
+  OPERATION ENABLED, a heartbeat not seen for `heartbeat_timeout_ms`, an EMCY (decoded
+  into a bounded log), a bus error (a send that failed), state older than `stale_s`.
+  On any of them the driver itself sends QUICK STOP with zero torque to every drive
+  from then on: never a stale torque left standing. deactivate() disables them.
+"""
+
+from __future__ import annotations
+
+import collections
+import contextlib
+import struct
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from drivers.axes import AxisUnits
+from drivers.base import JointState, MotionDriver, MotionFault
+from drivers.errors import DeviceNotFound, DriverConfigError, DriverNotAvailable
+
+# CiA 402 controlwords and statusword states (mask, value)
+CW_SHUTDOWN, CW_SWITCH_ON, CW_ENABLE, CW_QUICK_STOP, CW_DISABLE, CW_FAULT_RESET = (
+    0x0006, 0x0007, 0x000F, 0x0002, 0x0000, 0x0080)
+SW_STATES = {
+    "NOT READY TO SWITCH ON": (0x4F, 0x00), "SWITCH ON DISABLED": (0x4F, 0x40),
+    "READY TO SWITCH ON": (0x6F, 0x21), "SWITCHED ON": (0x6F, 0x23),
+    "OPERATION ENABLED": (0x6F, 0x27), "QUICK STOP ACTIVE": (0x6F, 0x07),
+    "FAULT REACTION ACTIVE": (0x4F, 0x0F), "FAULT": (0x4F, 0x08),
+}
+SW_FAULT = 0x0008
+MODE_CST = 10
+
+# CiA 301/402 emergency error codes (the upper byte names the class)
+EMCY_CLASSES = {
+    0x00: "error reset / no error", 0x10: "generic error", 0x20: "current",
+    0x21: "current, device input side", 0x22: "current inside the device",
+    0x23: "current, device output side", 0x30: "voltage", 0x31: "mains voltage",
+    0x32: "voltage inside the device", 0x33: "output voltage", 0x40: "temperature",
+    0x41: "ambient temperature", 0x42: "device temperature", 0x50: "device hardware",
+    0x60: "device software", 0x61: "internal software", 0x62: "user software",
+    0x63: "data set", 0x70: "additional modules", 0x71: "motor", 0x73: "sensor",
+    0x80: "monitoring", 0x81: "communication", 0x82: "protocol error",
+    0x84: "velocity/speed", 0x86: "position / following error", 0x90: "external error",
+    0xF0: "additional functions", 0xFF: "device specific",
+}
+EMCY_CODES = {
+    0x2310: "continuous over-current", 0x2320: "short circuit", 0x3210: "DC link over-voltage",
+    0x3220: "DC link under-voltage", 0x4310: "drive temperature too high",
+    0x5441: "safe torque off input active", 0x7121: "motor blocked",
+    0x7305: "incremental sensor 1 fault", 0x8110: "CAN overrun (frames lost)",
+    0x8120: "CAN in error passive", 0x8130: "heartbeat or life guard error",
+    0x8140: "recovered from bus off", 0x8611: "following error", 0x8612: "reference limit",
+}
+
+
+def describe_emcy(code: int) -> str:
+    return EMCY_CODES.get(code) or EMCY_CLASSES.get(code >> 8) or \
+        EMCY_CLASSES.get((code >> 12) << 4, "unknown")
+
+
+def state_name(sw: int) -> str:
+    for name, (mask, value) in SW_STATES.items():
+        if sw & mask == value:
+            return name
+    return f"unknown (0x{sw:04X})"
+
+
+@dataclass(frozen=True)
+class Emergency:
+    t_s: float
+    node_id: int
+    code: int
+    register: int
+    vendor: bytes
+
+    @property
+    def text(self) -> str:
+        return f"node {self.node_id}: EMCY 0x{self.code:04X} {describe_emcy(self.code)}"
+
+
+@dataclass(frozen=True)
+class DriveAxis:
+    node_id: int
+    eds: str
+    units: AxisUnits
+    rated_torque_mnm: float | None
+    max_torque_permille: int | None
+    sdo: dict[tuple[int, int], int]
+
+    OPTIONS = frozenset({"node_id", "eds", "rated_torque_mnm", "max_torque_permille", "sdo"})
+
+    @classmethod
+    def from_options(cls, i: int, d, base_dir: str | None) -> DriveAxis:
+        where = f"canopen402 axes[{i}]"
+        units = AxisUnits.from_options(where, d, extra=set(cls.OPTIONS))
+        nid = d.get("node_id")
+        if not (isinstance(nid, int) and 1 <= nid <= 127):
+            raise DriverConfigError(f"{where}: node_id must be 1..127, not {nid!r}")
+        eds = d.get("eds")
+        if not isinstance(eds, str) or not eds:
+            raise DriverConfigError(f"{where}: eds (the drive's EDS/DCF file) is needed")
+        p = Path(eds)
+        if not p.is_absolute() and base_dir:
+            p = Path(base_dir) / p
+        if not p.is_file():
+            raise DriverConfigError(f"{where}: no EDS/DCF file {p}")
+        rated = d.get("rated_torque_mnm")
+        if rated is not None and not (isinstance(rated, int | float) and rated > 0):
+            raise DriverConfigError(f"{where}: rated_torque_mnm must be positive, not {rated!r}")
+        mx = d.get("max_torque_permille")
+        if mx is not None and not (isinstance(mx, int) and 1 <= mx <= 65535):
+            raise DriverConfigError(f"{where}: max_torque_permille must be 1..65535")
+        sdo = {}
+        for key, value in (d.get("sdo") or {}).items():
+            sdo[_parse_od_key(where, key)] = value
+        return cls(nid, str(p), units, rated, mx, sdo)
+
+
+def _parse_od_key(where: str, key) -> tuple[int, int]:
+    """'0x6072' or '0x1016:1' → (index, subindex)."""
+    try:
+        idx, _, sub = str(key).partition(":")
+        return int(idx, 0), int(sub, 0) if sub else 0
+    except ValueError:
+        raise DriverConfigError(f"{where}: sdo key {key!r} is not INDEX or INDEX:SUB "
+                                "(e.g. 0x6072 or 0x1016:1)") from None
+
+
+class _DriveLink:
+    """The bus side of one drive: its newest TPDO values, heartbeat and EMCYs, stored
+    by the bus listener thread (one tuple assignment each: no lock needed)."""
+
+    def __init__(self, axis: DriveAxis, emcy_log: collections.deque):
+        self.axis = axis
+        self.tpdo1: tuple[float, int, int, int] | None = None   # (t, statusword, pos, torque)
+        self.tpdo2: tuple[float, int] | None = None             # (t, velocity)
+        self.hb: tuple[float, int] | None = None                # (t, NMT state)
+        self.emcy_log = emcy_log
+        self.emcy_count = 0
+        self.rx1 = 0
+
+    def on_tpdo1(self, can_id, data, timestamp) -> None:
+        if len(data) >= 8:
+            sw, pos, tq = struct.unpack_from("<Hih", data)
+            self.tpdo1 = (time.monotonic(), sw, pos, tq)
+            self.rx1 += 1
+
+    def on_tpdo2(self, can_id, data, timestamp) -> None:
+        if len(data) >= 4:
+            self.tpdo2 = (time.monotonic(), struct.unpack_from("<i", data)[0])
+
+    def on_heartbeat(self, can_id, data, timestamp) -> None:
+        if data:
+            self.hb = (time.monotonic(), data[0] & 0x7F)
+
+    def on_emcy(self, can_id, data, timestamp) -> None:
+        if len(data) >= 3:
+            code, reg = struct.unpack_from("<HB", data)
+            self.emcy_log.append(Emergency(time.monotonic(), self.axis.node_id, code, reg,
+                                           bytes(data[3:8])))
+            if code != 0:
+                self.emcy_count += 1
+
+
+class Canopen402(MotionDriver):
+    def __init__(self, interface: str = "socketcan", channel: str = "can0",
+                 bitrate: int = 1_000_000, axes: list | None = None,
+                 heartbeat_ms: int = 50, heartbeat_timeout_ms: int | None = None,
+                 master_node_id: int = 127, master_heartbeat_ms: int = 20,
+                 master_heartbeat_timeout_ms: int | None = None, sdo_timeout_s: float = 0.3,
+                 stale_s: float = 0.02, quick_stop_option: int = 2, emcy_log_size: int = 64,
+                 base_dir: str | None = None, bus_options: dict | None = None):
+        super().__init__()
+        try:
+            import can  # noqa: F401
+            import canopen  # noqa: F401
+        except ImportError as e:
+            raise DriverNotAvailable(f"canopen402: needs python-can and canopen ({e})") from None
+        if not isinstance(axes, list) or len(axes) != self.n_axes:
+            raise DriverConfigError(f"canopen402: `axes` must list {self.n_axes} drives")
+        self.axes = [DriveAxis.from_options(i, a, base_dir) for i, a in enumerate(axes)]
+        ids = [a.node_id for a in self.axes]
+        if len(set(ids)) != len(ids) or master_node_id in ids:
+            raise DriverConfigError(f"canopen402: node ids must be distinct and not the "
+                                    f"master's ({master_node_id}): {ids}")
+        for name, v in (("heartbeat_ms", heartbeat_ms), ("master_heartbeat_ms",
+                                                         master_heartbeat_ms)):
+            if not (isinstance(v, int) and 1 <= v <= 65535):
+                raise DriverConfigError(f"canopen402: {name} must be 1..65535 ms, not {v!r}")
+        self.bus_args = {"interface": interface, "channel": channel, "bitrate": bitrate,
+                         **(bus_options or {})}
+        self.heartbeat_ms = heartbeat_ms
+        self.hb_timeout_s = (heartbeat_timeout_ms or 3 * heartbeat_ms) / 1000.0
+        self.master_id = master_node_id
+        self.master_hb_s = master_heartbeat_ms / 1000.0
+        self.master_hb_timeout_ms = master_heartbeat_timeout_ms or 5 * master_heartbeat_ms
+        self.sdo_timeout_s = sdo_timeout_s
+        self.stale_s = stale_s
+        self.quick_stop_option = quick_stop_option
+        self.emcy_log: collections.deque[Emergency] = collections.deque(maxlen=emcy_log_size)
+        self.network = None
+        self.nodes: list = []
+        self.links = [_DriveLink(a, self.emcy_log) for a in self.axes]
+        self._k = [a.units.joint_per_count() for a in self.axes]
+        self._m = [a.units.motor_per_joint_torque() for a in self.axes]
+        self._state = JointState()
+        self.tripped: MotionFault = MotionFault.NONE   # latched: quick stop sent
+        self.late_cycles = 0
+        self.bus_errors = 0
+        self.commissioned: dict[int, dict[str, int]] = {}
+        self.rated_mnm: list[float] = [0.0] * self.n_axes   # from the config or 0x6076
+
+    # ---- configure: commissioning with read-back -------------------------------------
+    def on_configure(self) -> None:
+        import can
+        import canopen
+
+        net = canopen.Network()
+        net.NOTIFIER_CYCLE = 0.1
+        try:
+            net.connect(**self.bus_args)
+        except (can.CanError, OSError, ValueError, ImportError) as e:
+            raise DeviceNotFound(f"canopen402: cannot open the CAN bus {self.bus_args}: "
+                                 f"{e}") from None
+        self.network = net
+        try:
+            for ax, link in zip(self.axes, self.links, strict=True):
+                node = canopen.RemoteNode(ax.node_id, canopen.import_od(ax.eds, ax.node_id))
+                node.sdo.RESPONSE_TIMEOUT = self.sdo_timeout_s
+                net.add_node(node)
+                self.nodes.append(node)
+                net.subscribe(0x700 + ax.node_id, link.on_heartbeat)
+                net.subscribe(0x080 + ax.node_id, link.on_emcy)
+            net.nmt.send_command(0x80)   # all nodes PRE-OPERATIONAL
+            for node, ax in zip(self.nodes, self.axes, strict=True):
+                self._commission(node, ax)
+                self._map_pdos(node, ax)
+            for ax, link in zip(self.axes, self.links, strict=True):
+                net.subscribe(0x180 + ax.node_id, link.on_tpdo1)
+                net.subscribe(0x280 + ax.node_id, link.on_tpdo2)
+        except BaseException:
+            self._close()
+            raise
+        self._build_frames()
+
+    def _sdo_read(self, node, index: int, sub: int, fmt: str) -> int:
+        from canopen.sdo.exceptions import SdoAbortedError, SdoCommunicationError
+
+        try:
+            data = node.sdo.upload(index, sub)
+        except SdoCommunicationError as e:
+            raise DeviceNotFound(f"canopen402 node {node.id}: no answer reading "
+                                 f"0x{index:04X}:{sub} ({e})") from None
+        except SdoAbortedError as e:
+            raise DriverConfigError(f"canopen402 node {node.id}: reading 0x{index:04X}:{sub} "
+                                    f"aborted: {e}") from None
+        size = struct.calcsize(fmt)
+        if len(data) < size:
+            raise DriverConfigError(f"canopen402 node {node.id}: 0x{index:04X}:{sub} gave "
+                                    f"{len(data)} bytes, expected {size}")
+        return struct.unpack_from(fmt, data)[0]
+
+    def _sdo_write_verified(self, node, index: int, sub: int, fmt: str, value: int) -> None:
+        """Write one commissioning value and read it back; any difference fails."""
+        from canopen.sdo.exceptions import SdoAbortedError, SdoCommunicationError
+
+        what = f"canopen402 node {node.id}: 0x{index:04X}:{sub} = {value}"
+        try:
+            node.sdo.download(index, sub, struct.pack(fmt, value))
+        except SdoCommunicationError as e:
+            raise DriverConfigError(f"{what}: no answer ({e})") from None
+        except SdoAbortedError as e:
+            raise DriverConfigError(f"{what}: refused by the drive ({e})") from None
+        except struct.error as e:
+            raise DriverConfigError(f"{what}: does not fit the object ({e})") from None
+        got = self._sdo_read(node, index, sub, fmt)
+        if got != value:
+            raise DriverConfigError(f"{what}: read back {got}")
+        self.commissioned.setdefault(node.id, {})[f"0x{index:04X}:{sub}"] = value
+
+    def _od_format(self, node, index: int, sub: int) -> str:
+        obj = node.object_dictionary[index]
+        if not hasattr(obj, "data_type"):
+            obj = obj[sub]
+        return {0x2: "<b", 0x3: "<h", 0x4: "<i", 0x5: "<B", 0x6: "<H", 0x7: "<I"}.get(
+            obj.data_type, "<I")
+
+    def _commission(self, node, ax: DriveAxis) -> None:
+        dev = self._sdo_read(node, 0x1000, 0, "<I")
+        if dev & 0xFFFF != 402:
+            raise DriverConfigError(f"canopen402 node {node.id}: device type 0x{dev:08X} is "
+                                    "not a CiA 402 drive")
+        w = self._sdo_write_verified
+        w(node, 0x6060, 0, "<b", MODE_CST)
+        w(node, 0x605A, 0, "<h", self.quick_stop_option)
+        w(node, 0x1017, 0, "<H", self.heartbeat_ms)
+        w(node, 0x1016, 1, "<I", (self.master_id << 16) | self.master_hb_timeout_ms)
+        if ax.max_torque_permille is not None:
+            w(node, 0x6072, 0, "<H", ax.max_torque_permille)
+        for (index, sub), value in ax.sdo.items():
+            w(node, index, sub, self._od_format(node, index, sub), value)
+        rated = ax.rated_torque_mnm
+        if rated is None:
+            rated = self._sdo_read(node, 0x6076, 0, "<I")
+            if rated <= 0:
+                raise DriverConfigError(f"canopen402 node {node.id}: 0x6076 (rated torque) is "
+                                        "0: set rated_torque_mnm in the config")
+        self.rated_mnm[self.axes.index(ax)] = float(rated)
+        mode = self._sdo_read(node, 0x6061, 0, "<b")
+        if mode != MODE_CST:
+            raise DriverConfigError(f"canopen402 node {node.id}: 0x6061 shows mode {mode}, "
+                                    f"not cyclic synchronous torque ({MODE_CST})")
+
+    def _map_pdos(self, node, ax: DriveAxis) -> None:
+        """RPDO1 ← controlword + target torque; TPDO1 → statusword + position + torque;
+        TPDO2 → velocity; all synchronous (transmission type 1). Read back entry by entry."""
+        nid = ax.node_id
+        plan = [
+            (0x1400, 0x1600, 0x200 + nid, [(0x6040, 0, 16), (0x6071, 0, 16)]),
+            (0x1800, 0x1A00, 0x180 + nid, [(0x6041, 0, 16), (0x6064, 0, 32), (0x6077, 0, 16)]),
+            (0x1801, 0x1A01, 0x280 + nid, [(0x606C, 0, 32)]),
+        ]
+        for comm, mapping, cob, entries in plan:
+            what = f"canopen402 node {nid}: PDO 0x{mapping:04X}"
+            self._pdo_write(node, comm, mapping, cob, entries, what)
+            got = [self._sdo_read(node, mapping, k, "<I") for k in range(1, len(entries) + 1)]
+            n = self._sdo_read(node, mapping, 0, "<B")
+            want = [(i << 16) | (s << 8) | b for i, s, b in entries]
+            cob_back = self._sdo_read(node, comm, 1, "<I") & 0x9FFFFFFF
+            trans = self._sdo_read(node, comm, 2, "<B")
+            if n != len(entries) or got != want or cob_back != cob or trans != 1:
+                raise DriverConfigError(
+                    f"{what}: the mapping did not verify (wrote {len(entries)} entries "
+                    f"{[hex(v) for v in want]} at COB-ID 0x{cob:X} on SYNC, read back {n} "
+                    f"{[hex(v) for v in got]} at 0x{cob_back:X}, transmission type {trans})")
+
+    def _pdo_write(self, node, comm: int, mapping: int, cob: int, entries, what: str) -> None:
+        from canopen.sdo.exceptions import SdoAbortedError, SdoCommunicationError
+
+        steps = [(comm, 1, "<I", cob | 0x80000000), (comm, 2, "<B", 1), (mapping, 0, "<B", 0)]
+        steps += [(mapping, k, "<I", (i << 16) | (s << 8) | b)
+                  for k, (i, s, b) in enumerate(entries, 1)]
+        steps += [(mapping, 0, "<B", len(entries)), (comm, 1, "<I", cob)]
+        for index, sub, fmt, value in steps:
+            try:
+                node.sdo.download(index, sub, struct.pack(fmt, value))
+            except (SdoCommunicationError, SdoAbortedError) as e:
+                raise DriverConfigError(f"{what}: writing 0x{index:04X}:{sub} = 0x{value:X} "
+                                        f"failed: {e}") from None
+
+    def _build_frames(self) -> None:
+        import can
+
+        self._rpdo = [can.Message(arbitration_id=0x200 + a.node_id, data=bytearray(4),
+                                  is_extended_id=False) for a in self.axes]
+        self._sync = can.Message(arbitration_id=0x80, data=b"", is_extended_id=False)
+        self._master_hb = can.Message(arbitration_id=0x700 + self.master_id, data=b"\x05",
+                                      is_extended_id=False)
+        self._next_hb = 0.0
+        self._scale = [m * 1e6 / r for m, r in zip(self._m, self.rated_mnm, strict=True)]
+        self._limit = [a.max_torque_permille or 32767 for a in self.axes]
+        self._rx_seen = [0] * self.n_axes
+
+    # ---- activate: the CiA 402 state machine -----------------------------------------
+    def on_activate(self) -> None:
+        net = self.network
+        net.nmt.send_command(0x01)   # all nodes OPERATIONAL
+        self.tripped = MotionFault.NONE
+        for node in self.nodes:
+            self._enable(node)
+        self._cw = CW_ENABLE
+        self._send_master_heartbeat(time.monotonic(), force=True)
+
+    def _enable(self, node, timeout_s: float = 1.0) -> None:
+        def sw() -> int:
+            return self._sdo_read(node, 0x6041, 0, "<H")
+
+        def step(cw: int, want: str) -> None:
+            node.sdo.download(0x6040, 0, struct.pack("<H", cw))
+            t0 = time.monotonic()
+            while state_name(sw()) != want:
+                if time.monotonic() - t0 > timeout_s:
+                    raise DriverConfigError(
+                        f"canopen402 node {node.id}: controlword 0x{cw:04X} did not reach "
+                        f"{want} (statusword 0x{sw():04X}: {state_name(sw())})")
+                time.sleep(0.005)
+
+        if sw() & SW_FAULT:
+            step(CW_FAULT_RESET, "SWITCH ON DISABLED")
+        step(CW_SHUTDOWN, "READY TO SWITCH ON")
+        step(CW_SWITCH_ON, "SWITCHED ON")
+        step(CW_ENABLE, "OPERATION ENABLED")
+
+    def on_deactivate(self) -> None:
+        """Torque off on every drive: zero torque, then SHUTDOWN (ready to switch on)."""
+        self._send_all(CW_QUICK_STOP if self.tripped else CW_SHUTDOWN, zero=True)
+        for node in self.nodes:
+            # a drive that is gone cannot be told; its consumer heartbeat stops it
+            with contextlib.suppress(Exception):
+                node.sdo.download(0x6040, 0, struct.pack("<H", CW_SHUTDOWN))
+
+    def on_cleanup(self) -> None:
+        self._close()
+
+    def _close(self) -> None:
+        if self.network is not None:
+            try:
+                self.network.disconnect()
+            finally:
+                self.network = None
+                self.nodes = []
+
+    # ---- the cyclic part -------------------------------------------------------------
+    def _send_master_heartbeat(self, now: float, force: bool = False) -> None:
+        if force or now >= self._next_hb:
+            self._next_hb = now + self.master_hb_s
+            self.network.bus.send(self._master_hb)
+
+    def _send_all(self, cw: int, zero: bool, tau=None) -> None:
+        bus = self.network.bus
+        for i, msg in enumerate(self._rpdo):
+            if zero:
+                pm = 0
+            else:
+                lim = self._limit[i]
+                pm = round(tau[i] * self._scale[i])
+                pm = lim if pm > lim else (-lim if pm < -lim else pm)
+            struct.pack_into("<Hh", msg.data, 0, cw, pm)
+            bus.send(msg)
+        bus.send(self._sync)
+
+    def write(self, t: float, tau_nm) -> None:
+        import can
+
+        try:
+            if self.tripped:
+                self._send_all(CW_QUICK_STOP, zero=True)
+            else:
+                self._send_all(self._cw, zero=False, tau=tau_nm)
+            self._send_master_heartbeat(time.monotonic())
+        except (can.CanError, OSError, RuntimeError):
+            self.bus_errors += 1
+            self.tripped |= MotionFault.BUS_ERROR
+        self._state.tau_nm = tuple(tau_nm)
+
+    def read(self, t: float) -> JointState:
+        now = time.monotonic()
+        s = self._state
+        flags = self.tripped
+        q, qd = [0.0] * 3, [0.0] * 3
+        oldest = now
+        active = self.state.value == "active"
+        for i, link in enumerate(self.links):
+            p1, p2, hb = link.tpdo1, link.tpdo2, link.hb
+            if p1 is None:
+                flags |= MotionFault.STATE_STALE
+                continue
+            t1, sw, pos, _tq = p1
+            oldest = min(oldest, t1)
+            q[i] = pos * self._k[i]
+            if p2 is not None:
+                qd[i] = p2[1] * self._k[i]
+            if sw & SW_FAULT:
+                flags |= MotionFault.DRIVE_FAULT
+            elif active and state_name(sw) != "OPERATION ENABLED":
+                flags |= MotionFault.DISABLED
+            if hb is None or now - hb[0] > self.hb_timeout_s:
+                flags |= MotionFault.HEARTBEAT_LOST
+            if link.emcy_count:
+                flags |= MotionFault.EMERGENCY
+            if link.rx1 == self._rx_seen[i]:
+                self.late_cycles += 1        # this cycle's TPDO not here yet: use the newest
+            self._rx_seen[i] = link.rx1
+        s.t_s = t
+        s.q, s.qd = tuple(q), tuple(qd)
+        s.age_s = now - oldest
+        if s.age_s > self.stale_s:
+            flags |= MotionFault.STATE_STALE
+        s.late_cycles = self.late_cycles
+        s.faults = flags
+        if active and flags & (MotionFault.DRIVE_FAULT | MotionFault.HEARTBEAT_LOST
+                               | MotionFault.BUS_ERROR | MotionFault.EMERGENCY
+                               | MotionFault.DISABLED) and not self.tripped:
+            # quick stop on every drive from now on (write sends it), then torque off
+            self.tripped = flags
+        return s
+
+    # ---- for a person -----------------------------------------------------------------
+    def emergencies(self) -> list[str]:
+        return [e.text for e in self.emcy_log]
+
+
+__all__ = ["Canopen402", "Emergency", "describe_emcy", "state_name"]

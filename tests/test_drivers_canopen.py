@@ -1,0 +1,288 @@
+"""CiA 402 drives and a CiA 401 valve module over CANopen, for real: the canopen402 and
+cia401 drivers (masters, python-can + canopen) against emulated devices on canopen
+LocalNodes, on python-can's `virtual` bus in this process. Commissioning read-back,
+PDO verification, the state machine, torque in per mille, and each fault checked on
+the drive side."""
+
+import time
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("canopen")
+import can  # noqa: E402
+import canopen  # noqa: E402
+
+from drivers import registry  # noqa: E402
+from drivers.axes import AxisUnits  # noqa: E402
+from drivers.base import MotionFault  # noqa: E402
+from drivers.errors import DeviceNotFound, DriverConfigError  # noqa: E402
+from sim_backend.canopen_devices import (  # noqa: E402
+    EmulatedDrive,
+    EmulatedIO,
+    InertiaPlant,
+    SyncHub,
+)
+
+ROOT = Path(__file__).resolve().parent.parent
+DRIVE_EDS = str(ROOT / "config" / "eds" / "cellctl_cia402_drive.eds")
+IO_EDS = str(ROOT / "config" / "eds" / "cellctl_cia401_io.eds")
+UNITS = [{"counts_per_rev": 4096, "gear_ratio": 50},
+         {"counts_per_rev": 4096, "gear_ratio": 30, "direction": -1},
+         {"counts_per_rev": 2048, "gear_ratio": 1, "kind": "prismatic", "lead_m": 0.01}]
+RATED = [400.0, 300.0, 600.0]
+
+
+class Cell:
+    """Three emulated drives and an I/O module on their own network (the devices' side)."""
+
+    def __init__(self, channel: str):
+        self.net = canopen.Network()
+        self.net.NOTIFIER_CYCLE = 0.05
+        self.net.connect(interface="virtual", channel=channel, receive_own_messages=False)
+        self.plant = InertiaPlant()
+        self.drives = [EmulatedDrive(self.net, i + 1, DRIVE_EDS,
+                                     AxisUnits.from_options("t", UNITS[i]), RATED[i],
+                                     self.plant, i) for i in range(3)]
+        self.valve = 0
+        self.io = EmulatedIO(self.net, 10, IO_EDS, self._out, lambda: self.valve)
+        self.hub = SyncHub(self.net, self.plant, [*self.drives, self.io])
+
+    def _out(self, bits: int) -> None:
+        self.valve = bits          # the jaw switch follows the valve at once here
+
+    def close(self) -> None:
+        self.net.disconnect()
+
+
+_chan = iter(range(10**6))
+
+
+@pytest.fixture
+def cell():
+    ch = f"canopen-test-{next(_chan)}"
+    c = Cell(ch)
+    c.channel = ch
+    yield c
+    c.close()
+
+
+def master(cell, **kw):
+    axes = [{"node_id": i + 1, "eds": DRIVE_EDS, **UNITS[i]} for i in range(3)]
+    opts = {"interface": "virtual", "channel": cell.channel, "axes": axes,
+            "heartbeat_ms": 20, "master_heartbeat_ms": 10, "sdo_timeout_s": 0.2}
+    opts.update(kw)
+    return registry.make("motion", "canopen402", **opts)
+
+
+def cycle(m, n, tau=(0.0, 0.0, 0.0), dt=0.001):
+    s = None
+    for _ in range(n):
+        s = m.read(0.0)
+        m.write(0.0, tau)
+        time.sleep(dt)
+    return s
+
+
+def test_commissioning_reads_everything_back_and_enables(cell):
+    m = master(cell)
+    t0 = time.monotonic()
+    m.configure()
+    m.activate()
+    commissioning_s = time.monotonic() - t0
+    try:
+        assert [d.state for d in cell.drives] == ["OE"] * 3
+        assert [d.mode for d in cell.drives] == [10] * 3
+        assert m.rated_mnm == RATED                      # read from 0x6076
+        assert m.commissioned[1]["0x1016:1"] == (127 << 16) | 50
+        assert commissioning_s < 2.0
+        s = cycle(m, 30, tau=(2.0, 1.5, 30.0))
+        assert s.faults == MotionFault.NONE
+        # per mille of the rated torque at the motor: 2 N·m / 50 / 0.4 N·m = 100 ‰
+        assert cell.drives[0].pending_torque == 100
+        assert cell.drives[1].pending_torque == -167      # 1.5 / 30 / 0.3, direction −1
+        f_pm = round(30.0 * 0.01 / (2 * 3.141592653589793) * 1e6 / 600.0)
+        assert cell.drives[2].pending_torque == f_pm
+        assert s.q[0] > 0 and s.qd[0] > 0 and s.q[1] > 0  # joints move with their torque
+        assert s.age_s < 0.05
+    finally:
+        m.cleanup()
+
+
+def test_a_drive_that_refuses_a_value_fails_configure_by_name(cell):
+    cell.drives[1].refuse.add((0x6060, 0))
+    with pytest.raises(DriverConfigError, match=r"node 2: 0x6060:0 = 10: refused"):
+        master(cell).configure()
+
+
+def test_a_value_read_back_different_fails_configure(cell):
+    cell.drives[0].misreport[(0x1017, 0)] = 999
+    with pytest.raises(DriverConfigError, match=r"node 1: 0x1017:0 = 20: read back 999"):
+        master(cell).configure()
+
+
+def test_a_pdo_mapping_that_does_not_verify_fails(cell):
+    cell.drives[2].mapping_broken = True
+    with pytest.raises(DriverConfigError, match=r"node 3: PDO 0x1600"):
+        master(cell).configure()
+
+
+def test_a_missing_drive_is_named(cell):
+    axes = [{"node_id": i + 1, "eds": DRIVE_EDS, **UNITS[i]} for i in range(3)]
+    axes[2]["node_id"] = 42
+    with pytest.raises(DeviceNotFound, match="node 42: no answer"):
+        master(cell, axes=axes).configure()
+
+
+def stopped_on_drive_side(cell, m, n=30):
+    """After the driver's reaction: no drive applies torque, and none does later."""
+    cycle(m, n, tau=(3.0, 3.0, 50.0))
+    assert all(t == 0.0 for t in cell.plant.tau), cell.plant.tau
+    assert all(d.state != "OE" for d in cell.drives), [d.state for d in cell.drives]
+
+
+def test_drive_fault_in_torque_mode_quick_stops_every_drive(cell):
+    m = master(cell)
+    m.configure()
+    m.activate()
+    try:
+        cycle(m, 20, tau=(1.0, 1.0, 10.0))
+        cell.drives[1].inject_fault(0x2310)              # over-current
+        s = cycle(m, 5, tau=(1.0, 1.0, 10.0))
+        assert s.faults & MotionFault.DRIVE_FAULT and s.faults & MotionFault.EMERGENCY
+        assert any("0x2310 continuous over-current" in e for e in m.emergencies())
+        stopped_on_drive_side(cell, m)
+        m.deactivate()
+        cycle_free(cell)
+    finally:
+        m.cleanup()
+
+
+def cycle_free(cell, n=5):
+    """SYNCs from elsewhere after the stop: the drives still apply nothing."""
+    for _ in range(n):
+        cell.hub._on_sync(0x80, b"", 0.0)
+    assert all(t == 0.0 for t in cell.plant.tau)
+
+
+def test_heartbeat_lost_is_named_and_stops_the_others(cell):
+    m = master(cell)
+    m.configure()
+    m.activate()
+    try:
+        cycle(m, 20, tau=(1.0, 1.0, 10.0))
+        cell.drives[0].go_silent()
+        deadline = time.monotonic() + 1.0
+        s = cycle(m, 1)
+        while not s.faults & MotionFault.HEARTBEAT_LOST and time.monotonic() < deadline:
+            s = cycle(m, 1, tau=(1.0, 1.0, 10.0))
+        assert s.faults & MotionFault.HEARTBEAT_LOST
+        # the two drives still on the bus get QUICK STOP and zero torque from then on
+        cycle(m, 5, tau=(3.0, 3.0, 50.0))
+        assert cell.plant.tau[1] == 0.0 and cell.plant.tau[2] == 0.0
+        assert cell.drives[1].state != "OE" and cell.drives[2].state != "OE"
+    finally:
+        m.cleanup()
+
+
+def test_emcy_storm_keeps_memory_bounded(cell):
+    m = master(cell, emcy_log_size=32)
+    m.configure()
+    m.activate()
+    try:
+        cell.drives[2].emcy_storm(500)
+        deadline = time.monotonic() + 2.0
+        while m.links[2].emcy_count < 500 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert m.links[2].emcy_count == 500
+        assert len(m.emcy_log) == 32
+        s = cycle(m, 3, tau=(1.0, 1.0, 10.0))
+        assert s.faults & MotionFault.EMERGENCY
+        stopped_on_drive_side(cell, m)
+    finally:
+        m.cleanup()
+
+
+def test_bus_error_trips_and_no_torque_is_left(cell):
+    m = master(cell)
+    m.configure()
+    m.activate()
+    try:
+        cycle(m, 10, tau=(1.0, 1.0, 10.0))
+        bus = m.network.bus
+
+        def broken(msg, timeout=None):
+            raise can.CanOperationError("bus-off")
+        bus.send = broken
+        m.write(0.0, (1.0, 1.0, 10.0))
+        s = m.read(0.0)
+        assert s.faults & MotionFault.BUS_ERROR and m.bus_errors == 1
+        # the master cannot send: its heartbeat stops, and the drives stop themselves
+        deadline = time.monotonic() + 1.0
+        while any(d.state != "FAULT" for d in cell.drives) and time.monotonic() < deadline:
+            cell.hub._on_sync(0x80, b"", 0.0)
+            time.sleep(0.005)
+        assert [d.state for d in cell.drives] == ["FAULT"] * 3
+        assert all(d.error_code == 0x8130 for d in cell.drives)
+        assert all(t == 0.0 for t in cell.plant.tau)
+    finally:
+        del m.network.bus.send
+        m.cleanup()
+
+
+def test_a_silent_master_is_stopped_by_the_drives_consumer_heartbeat(cell):
+    m = master(cell)
+    m.configure()
+    m.activate()
+    try:
+        cycle(m, 20, tau=(1.0, 1.0, 10.0))
+        assert cell.plant.tau[0] != 0.0
+        # the master stops (its process hangs): only SYNCs of the plant go on
+        t0 = time.monotonic()
+        while any(d.state != "FAULT" for d in cell.drives) and time.monotonic() - t0 < 1.0:
+            cell.hub._on_sync(0x80, b"", 0.0)
+            time.sleep(0.002)
+        assert [d.state for d in cell.drives] == ["FAULT"] * 3
+        assert time.monotonic() - t0 < 0.2                  # 5 x 10 ms of silence
+        assert all(t == 0.0 for t in cell.plant.tau)
+    finally:
+        m.cleanup()
+
+
+def test_cia401_valve_with_feedback(cell):
+    g = registry.make("gripper", "cia401", interface="virtual", channel=cell.channel,
+                      node_id=10, eds=IO_EDS, output_bit=2, feedback_bit=2)
+    m = master(cell)
+    m.configure()
+    g.configure()
+    m.activate()
+    g.activate()
+    try:
+        for close in (True, False, True):
+            g.write(0.0, close)
+            for _ in range(10):
+                cycle(m, 1)
+            s = g.read(0.0)
+            assert s.commanded_closed is close and s.closed is close and s.fault is None
+            assert cell.io.outputs == (4 if close else 0)
+    finally:
+        g.cleanup()
+        m.cleanup()
+
+
+def test_cia401_refuses_a_module_that_is_not_401(cell):
+    with pytest.raises(DriverConfigError, match="not a CiA 401"):
+        registry.make("gripper", "cia401", interface="virtual", channel=cell.channel,
+                      node_id=1, eds=IO_EDS).configure()
+
+
+def test_option_errors_are_named():
+    with pytest.raises(DriverConfigError, match=r"axes\[0\]: node_id must be 1..127"):
+        registry.make("motion", "canopen402", interface="virtual", axes=[
+            {"node_id": 0, "eds": DRIVE_EDS, **UNITS[0]}, {}, {}])
+    with pytest.raises(DriverConfigError, match="no EDS/DCF file"):
+        registry.make("motion", "canopen402", interface="virtual", axes=[
+            {"node_id": 1, "eds": "nope.eds", **UNITS[0]}, {}, {}])
+    with pytest.raises(DriverConfigError, match="distinct"):
+        registry.make("motion", "canopen402", interface="virtual", axes=[
+            {"node_id": 1, "eds": DRIVE_EDS, **UNITS[i]} for i in range(3)])
