@@ -10,14 +10,14 @@ from pathlib import Path
 import pytest
 
 pytest.importorskip("canopen")
-import can  # noqa: E402
-import canopen  # noqa: E402
+import can
+import canopen
 
-from drivers import registry  # noqa: E402
-from drivers.axes import AxisUnits  # noqa: E402
-from drivers.base import MotionFault  # noqa: E402
-from drivers.errors import DeviceNotFound, DriverConfigError  # noqa: E402
-from sim_backend.canopen_devices import (  # noqa: E402
+from drivers import registry
+from drivers.axes import AxisUnits
+from drivers.base import MotionFault
+from drivers.errors import DeviceNotFound, DriverConfigError
+from sim_backend.canopen_devices import (
     EmulatedDrive,
     EmulatedIO,
     InertiaPlant,
