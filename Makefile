@@ -4,7 +4,7 @@ PYTHON  ?= python3
 PY      := $(VENV)/bin/python
 STAMP   := $(VENV)/.installed-stamp
 
-.PHONY: run test lint bench clean
+.PHONY: run test lint bench hil clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -19,6 +19,14 @@ run: $(STAMP)
 test: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(PY) -m pytest -q
+
+# Hardware-in-the-loop for a person: the simulated cell served as CANopen devices and a
+# camera (python -m sim_backend serve), and the service on config/hil.yaml against it,
+# one cable (experiment 1); the server is stopped afterwards.
+hil: $(STAMP)
+	@$(PY) -m sim_backend serve --config config/hil.yaml --scenario exp1 & \
+	  srv=$$!; trap "kill $$srv 2>/dev/null" EXIT; sleep 3; \
+	  $(VENV)/bin/cellctl run --config config/hil.yaml --cables 1 --first-seed 0
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .

@@ -48,6 +48,9 @@ def _cmd_bench(args) -> int:
 
 
 def _cmd_sim(args) -> int:
+    args.vision_given = args.vision is not None
+    if args.vision is None:
+        args.vision = "pipeline" if args.hil else "truth"
     try:
         from cellctl.simrun import main as sim_main
     except ImportError as e:
@@ -183,8 +186,14 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--config", default=str(DEFAULT_CONFIG))
     s.add_argument("--recipe", default=None)
     s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--vision", choices=["pipeline", "truth"], default="truth")
-    s.add_argument("--realtime", action="store_true")
+    s.add_argument("--vision", choices=["pipeline", "truth"], default=None,
+                   help="truth: the simulator's tips at the camera's rate; pipeline: rendered "
+                   "frames through the detector (default truth; --hil always pipeline)")
+    s.add_argument("--realtime", action="store_true", help="pace the run to the wall clock")
+    s.add_argument("--hil", action="store_true",
+                   help="over hardware-in-the-loop: the simulated cell served as CANopen "
+                   "devices and a camera by a child process, run through the service's "
+                   "device drivers (config/hil.yaml unless --config)")
     s.add_argument("--json", action="store_true")
     s.add_argument("--plot", metavar="PNG")
     s.add_argument("--record", metavar="FILE")

@@ -281,6 +281,34 @@ class SimConfig(_Strict):
     groove: SimGrooveConfig = SimGrooveConfig()
 
 
+class DriverChoice(_Strict):
+    """One device's driver, chosen by name from the registry (drivers.registry), and
+    the options it takes (each driver names the ones it does not)."""
+
+    name: str = Field("sim", pattern=r"^[A-Za-z0-9_-]+$")
+    options: dict[str, Any] = {}
+
+
+class DriversConfig(_Strict):
+    """The cell's devices. `sim` everywhere is the in-process simulated cell."""
+
+    motion: DriverChoice = DriverChoice()
+    gripper: DriverChoice = DriverChoice()
+    camera: DriverChoice = DriverChoice()
+
+    @property
+    def simulated(self) -> bool:
+        return self.motion.name == "sim"
+
+
+class HilConfig(_Strict):
+    """`python -m sim_backend serve`: the simulated cell as devices (docs/hil.md)."""
+
+    host: str = "127.0.0.1"
+    port: Annotated[int, Field(ge=1, le=65535)] = 5400   # python-can-remote's WebSocket
+    camera_shm: str = Field("cellctl_hil_camera", pattern=r"^[A-Za-z0-9_]+$")
+
+
 class CellConfig(_Strict):
     schema_version: Literal[1] = 1
     cell: CellIdentity = CellIdentity()
@@ -294,7 +322,8 @@ class CellConfig(_Strict):
     api: ApiConfig = ApiConfig()
     zenoh: ZenohConfig = ZenohConfig()
     sim: SimConfig = SimConfig()
-    drivers: dict[str, dict[str, Any]] = {}
+    drivers: DriversConfig = DriversConfig()
+    hil: HilConfig = HilConfig()
 
     # Not part of the file: where it was loaded from, to resolve relative paths.
     source_dir: str = Field(default=".", exclude=True)

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from cellctl.config import CellConfig, load_config
+from cellctl.config import DEFAULT_CONFIG, CellConfig, load_config
 from cellctl.control import Decision, TwoLevelController
 from cellctl.runtime.faults import Fault
 from cellctl.runtime.loop import ControlLoop
@@ -188,6 +188,32 @@ def _pipeline_measure(cfg: CellConfig, recipe, layout, world, ctrl, est, seed: i
     return measure
 
 
+def _main_hil(args) -> int:
+    from cellctl import hilrun
+
+    if args.vision != "pipeline" and args.vision_given:
+        print("cellctl sim --hil: the HIL camera is always rendered and detected "
+              "(--vision pipeline)", file=sys.stderr)
+        return 2
+    if args.plot or args.record or args.realtime:
+        print("cellctl sim --hil: --plot, --record and --realtime are for the in-process "
+              "simulation", file=sys.stderr)
+        return 2
+    config = None if args.config == str(DEFAULT_CONFIG) else args.config
+    s = hilrun.run(args.scenario, args.seed, config)
+    if args.json:
+        print(json.dumps(s))
+    else:
+        ct = "—" if s["cycle_time_s"] is None else f"{s['cycle_time_s']:.2f} s"
+        print(f"{s['scenario']} seed {s['seed']} over HIL: "
+              f"{'SUCCESS' if s['success'] else 'FAILED'}  cycle {ct}  "
+              f"commissioning {s['hil']['commissioning_s']:.2f} s  late device cycles "
+              f"{s['hil']['late_device_cycles']}")
+        for e in s["events"]:
+            print(f"  {e['t']:7.3f}  {e['kind']:<10} {e['wire'] or ''}")
+    return 0 if s["success"] else 1
+
+
 def sim_detector(cfg: CellConfig, recipe, renderer):
     """The wire detector for the simulated camera (its wire and gripper sizes)."""
     from cellctl.vision.colors import ColorTable
@@ -201,6 +227,8 @@ def sim_detector(cfg: CellConfig, recipe, renderer):
 
 
 def main(args) -> int:
+    if getattr(args, "hil", False):
+        return _main_hil(args)
     cfg = load_config(args.config)
     try:
         res = run(cfg, args.scenario, args.recipe, args.seed, args.vision, args.realtime,

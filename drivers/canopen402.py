@@ -13,12 +13,15 @@ configure() — nothing is assumed, everything is read back:
   read back entry by entry; the rated torque comes from the config or 0x6076.
 activate() — NMT OPERATIONAL, then the CiA 402 state machine to OPERATION ENABLED
   (fault reset, shutdown, switch on, enable operation), each step checked in 0x6041.
-write(t, tau) — each tick: one RPDO per drive (controlword, torque in per mille of
-  the rated torque), then SYNC, and the master's heartbeat every
+write(t, tau) — each tick (or every `sync_period_s`): one RPDO per drive (controlword,
+  torque in per mille of the rated torque), then SYNC, and the master's heartbeat every
   `master_heartbeat_ms`: the drives consume it, so a master that goes silent (the
   loop stalls, the process dies) stops them. Sent straight on the bus, no lock, no SDO.
-read(t) — the newest TPDO values the bus listener stored, with their age; a cycle
-  whose TPDOs have not arrived yet is counted late, never waited for.
+read(t) — the newest TPDO values the bus listener stored; their age is that of the
+  SYNC they answer (the n-th TPDO of a drive answers the n-th SYNC: CAN keeps the
+  order), and the position is carried forward over that age by the drive's velocity
+  (at most `extrapolate_s`), so the loop's delay does not grow with the link's. A
+  cycle whose TPDOs have not arrived yet is counted late, never waited for.
 Faults, as named flags: a drive in FAULT (statusword bit 3), a drive that left
   OPERATION ENABLED, a heartbeat not seen for `heartbeat_timeout_ms`, an EMCY (decoded
   into a bounded log), a bus error (a send that failed), state older than `stale_s`.
@@ -50,6 +53,7 @@ SW_STATES = {
 }
 SW_FAULT = 0x0008
 MODE_CST = 10
+SYNC_RING = 512
 
 # CiA 301/402 emergency error codes (the upper byte names the class)
 EMCY_CLASSES = {
@@ -72,6 +76,17 @@ EMCY_CODES = {
     0x8120: "CAN in error passive", 0x8130: "heartbeat or life guard error",
     0x8140: "recovered from bus off", 0x8611: "following error", 0x8612: "reference limit",
 }
+
+
+def no_delay(bus) -> None:
+    """Over python-can-remote (a WebSocket), send each small frame at once: without
+    TCP_NODELAY, Nagle's algorithm meets delayed ACKs and holds frames for ~40 ms."""
+    import socket
+
+    sock = getattr(bus, "socket", None)
+    if isinstance(sock, socket.socket):
+        with contextlib.suppress(OSError):
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
 
 
 def describe_emcy(code: int) -> str:
@@ -190,7 +205,9 @@ class Canopen402(MotionDriver):
                  master_node_id: int = 127, master_heartbeat_ms: int = 20,
                  master_heartbeat_timeout_ms: int | None = None, sdo_timeout_s: float = 0.3,
                  stale_s: float = 0.02, quick_stop_option: int = 2, emcy_log_size: int = 64,
-                 base_dir: str | None = None, bus_options: dict | None = None):
+                 sync_period_s: float | None = None, extrapolate_s: float = 0.02,
+                 base_dir: str | None = None,
+                 bus_options: dict | None = None):
         super().__init__()
         try:
             import can  # noqa: F401
@@ -208,6 +225,13 @@ class Canopen402(MotionDriver):
                                                          master_heartbeat_ms)):
             if not (isinstance(v, int) and 1 <= v <= 65535):
                 raise DriverConfigError(f"canopen402: {name} must be 1..65535 ms, not {v!r}")
+        if sync_period_s is not None and not (isinstance(sync_period_s, int | float)
+                                              and 0.0 < sync_period_s <= 0.1):
+            raise DriverConfigError(f"canopen402: sync_period_s must be in (0, 0.1] s, not "
+                                    f"{sync_period_s!r}")
+        self.sync_period_s = sync_period_s
+        self.extrapolate_s = float(extrapolate_s)
+        self._next_sync = 0.0
         self.bus_args = {"interface": interface, "channel": channel, "bitrate": bitrate,
                          **(bus_options or {})}
         self.heartbeat_ms = heartbeat_ms
@@ -244,6 +268,7 @@ class Canopen402(MotionDriver):
             raise DeviceNotFound(f"canopen402: cannot open the CAN bus {self.bus_args}: "
                                  f"{e}") from None
         self.network = net
+        no_delay(net.bus)
         try:
             for ax, link in zip(self.axes, self.links, strict=True):
                 node = canopen.RemoteNode(ax.node_id, canopen.import_od(ax.eds, ax.node_id))
@@ -381,6 +406,9 @@ class Canopen402(MotionDriver):
         self._scale = [m * 1e6 / r for m, r in zip(self._m, self.rated_mnm, strict=True)]
         self._limit = [a.max_torque_permille or 32767 for a in self.axes]
         self._rx_seen = [0] * self.n_axes
+        self._sync_t = [0.0] * SYNC_RING    # when each SYNC was sent (host monotonic)
+        self._syncs = 0
+        self._base = [0] * self.n_axes      # SYNC index of each drive's first TPDO1 − 1
 
     # ---- activate: the CiA 402 state machine -----------------------------------------
     def on_activate(self) -> None:
@@ -391,6 +419,29 @@ class Canopen402(MotionDriver):
             self._enable(node)
         self._cw = CW_ENABLE
         self._send_master_heartbeat(time.monotonic(), force=True)
+        self._prime()
+
+    def _prime(self, timeout_s: float = 1.0) -> None:
+        """Cyclic communication works before the loop starts: SYNC with zero torque
+        until every drive has answered with its TPDOs (so the first read is fresh)."""
+        t0 = time.monotonic()
+        while any(link.tpdo1 is None or link.tpdo2 is None for link in self.links):
+            if time.monotonic() - t0 > timeout_s:
+                silent = [ln.axis.node_id for ln in self.links
+                          if ln.tpdo1 is None or ln.tpdo2 is None]
+                raise DriverConfigError(f"canopen402: node(s) {silent} send no TPDO on SYNC "
+                                        f"within {timeout_s} s")
+            self._send_all(self._cw, zero=True)
+            self._send_master_heartbeat(time.monotonic())
+            time.sleep(0.002)
+        # every answer to the SYNCs sent so far is in: the n-th TPDO1 of a drive answers
+        # SYNC number base + n from here on (CAN keeps the order)
+        t_settle = time.monotonic() + 0.05
+        while time.monotonic() < t_settle:      # the drives still hear the master
+            self._send_master_heartbeat(time.monotonic())
+            time.sleep(0.002)
+        self._base = [self._syncs - ln.rx1 for ln in self.links]
+        self._rx_seen = [ln.rx1 for ln in self.links]
 
     def _enable(self, node, timeout_s: float = 1.0) -> None:
         def sw() -> int:
@@ -449,16 +500,25 @@ class Canopen402(MotionDriver):
             struct.pack_into("<Hh", msg.data, 0, cw, pm)
             bus.send(msg)
         bus.send(self._sync)
+        self._sync_t[self._syncs % SYNC_RING] = time.monotonic()
+        self._syncs += 1
 
     def write(self, t: float, tau_nm) -> None:
         import can
 
+        now = time.monotonic()
+        if self.sync_period_s is not None:
+            # SYNC (and the RPDOs before it) at sync_period_s, not every tick
+            if now < self._next_sync:
+                self._state.tau_nm = tuple(tau_nm)
+                return
+            self._next_sync = max(self._next_sync + self.sync_period_s, now)
         try:
             if self.tripped:
                 self._send_all(CW_QUICK_STOP, zero=True)
             else:
                 self._send_all(self._cw, zero=False, tau=tau_nm)
-            self._send_master_heartbeat(time.monotonic())
+            self._send_master_heartbeat(now)
         except (can.CanError, OSError, RuntimeError):
             self.bus_errors += 1
             self.tripped |= MotionFault.BUS_ERROR
@@ -477,10 +537,17 @@ class Canopen402(MotionDriver):
                 flags |= MotionFault.STATE_STALE
                 continue
             t1, sw, pos, _tq = p1
-            oldest = min(oldest, t1)
+            # the sample's time is that of the SYNC it answers; the state is carried
+            # forward by the drive's own velocity over its age (the link's delay)
+            k = self._base[i] + link.rx1 - 1
+            t_sample = self._sync_t[k % SYNC_RING] if 0 <= self._syncs - k <= SYNC_RING else t1
+            oldest = min(oldest, t_sample)
             q[i] = pos * self._k[i]
             if p2 is not None:
                 qd[i] = p2[1] * self._k[i]
+                ahead = now - t_sample
+                if 0.0 < ahead <= self.extrapolate_s:
+                    q[i] += qd[i] * ahead
             if sw & SW_FAULT:
                 flags |= MotionFault.DRIVE_FAULT
             elif active and state_name(sw) != "OPERATION ENABLED":

@@ -13,7 +13,7 @@ from __future__ import annotations
 import time
 
 from drivers.base import GripperDriver, GripperState
-from drivers.canopen402 import Canopen402
+from drivers.canopen402 import Canopen402, no_delay
 from drivers.errors import DeviceNotFound, DriverConfigError, DriverNotAvailable
 
 
@@ -77,6 +77,7 @@ class Cia401Valve(GripperDriver):
             raise DeviceNotFound(f"cia401: cannot open the CAN bus {self.bus_args}: "
                                  f"{e}") from None
         self.network = net
+        no_delay(net.bus)
         self.commissioned: dict = {}
         try:
             node = canopen.RemoteNode(self.node_id, canopen.import_od(self.eds, self.node_id))

@@ -16,7 +16,8 @@ GROUPS = {"camera": "cellctl.drivers.camera", "motion": "cellctl.drivers.motion"
 BUILTIN = {
     "camera": {"pylon": "drivers.camera_pylon:PylonCamera",
                "file": "drivers.camera_file:FileCamera",
-               "sim": "drivers.camera_sim:SimCamera"},
+               "sim": "drivers.camera_sim:SimCamera",
+               "shm": "drivers.camera_shm:ShmCamera"},
     "motion": {"sim": "sim_backend.drivers:SimMotion",
                "motioncard": "drivers.motioncard:MotionCard",
                "canopen402": "drivers.canopen402:Canopen402"},
@@ -46,7 +47,7 @@ def driver_class(kind: str, name: str):
         raise DriverNotAvailable(f"{kind} driver {name!r} cannot be loaded: {e}") from None
 
 
-def make(kind: str, name: str, **options):
+def make(kind: str, name: str, /, **options):
     """A driver from its config options; an option it does not take is named."""
     cls = driver_class(kind, name)
     params = inspect.signature(cls.__init__).parameters

@@ -79,9 +79,14 @@ class _Device:
         self.mapping_broken = False
         self.silent = False
         self._live: dict[tuple[int, int], int] = {}
+        # PDO mappings and communication parameters as the master last wrote them,
+        # decoded once (a SYNC would otherwise decode every entry of every PDO again)
+        self._pdo_cache: dict[int, object] = {}
         self.node.add_write_callback(self._on_sdo_write)
         self.node.add_read_callback(self._on_sdo_read)
         network.subscribe(0x200 + node_id, self._on_rpdo)
+        od = self.node.object_dictionary
+        self._tpdos = [(c, m) for c, m in ((0x1800, 0x1A00), (0x1801, 0x1A01)) if c in od]
         self.node.nmt.send_command(0x80)     # boot into PRE-OPERATIONAL
 
     # SDO
@@ -92,6 +97,8 @@ class _Device:
             raise SdoAbortedError(0x06090030)           # value range exceeded
         if self.mapping_broken and (0x1600 <= index <= 0x17FF or 0x1A00 <= index <= 0x1BFF):
             raise SdoAbortedError(0x06040041)           # object cannot be mapped
+        if 0x1400 <= index <= 0x1BFF:
+            self._pdo_cache.clear()                     # decoded again at next use
         self.on_write(index, subindex, _decode(od, data))
 
     def _on_sdo_read(self, index, subindex, od):
@@ -103,31 +110,43 @@ class _Device:
         """A value written over SDO (or by a PDO)."""
 
     # PDO
-    def _entries(self, mapping: int) -> list[tuple[int, int, int]]:
-        n = struct.unpack("<B", self.node.get_data(mapping, 0))[0]
-        out = []
-        for k in range(1, n + 1):
-            v = struct.unpack("<I", self.node.get_data(mapping, k))[0]
-            out.append((v >> 16, (v >> 8) & 0xFF, v & 0xFF))
-        return out
+    def _entries(self, mapping: int) -> list[tuple[int, int, str]]:
+        """(index, subindex, struct format) of each mapped object."""
+        got = self._pdo_cache.get(mapping)
+        if got is None:
+            n = struct.unpack("<B", self.node.get_data(mapping, 0))[0]
+            got = []
+            for k in range(1, n + 1):
+                v = struct.unpack("<I", self.node.get_data(mapping, k))[0]
+                index, sub, bits = v >> 16, (v >> 8) & 0xFF, v & 0xFF
+                got.append((index, sub, FMT[(bits, self._od(index, sub).data_type in SIGNED)]))
+            self._pdo_cache[mapping] = got
+        return got
+
+    def _comm(self, comm: int) -> tuple[int, int]:
+        """(COB-ID word, transmission type) of a PDO."""
+        got = self._pdo_cache.get(comm)
+        if got is None:
+            got = (struct.unpack("<I", self.node.get_data(comm, 1))[0],
+                   struct.unpack("<B", self.node.get_data(comm, 2))[0])
+            self._pdo_cache[comm] = got
+        return got
 
     def _pdo_enabled(self, comm: int) -> bool:
-        cob = struct.unpack("<I", self.node.get_data(comm, 1))[0]
-        trans = struct.unpack("<B", self.node.get_data(comm, 2))[0]
+        cob, trans = self._comm(comm)
         return not cob & 0x80000000 and 1 <= trans <= 240
 
     def _on_rpdo(self, can_id, data, timestamp) -> None:
-        cob = struct.unpack("<I", self.node.get_data(0x1400, 1))[0]
+        cob, _trans = self._comm(0x1400)
         if self.node.nmt.state != "OPERATIONAL" or cob & 0x80000000:
             return
         off = 0
-        for index, sub, bits in self._entries(0x1600):
-            od = self._od(index, sub)
-            fmt = FMT[(bits, od.data_type in SIGNED)]
-            if off + bits // 8 > len(data):
+        for index, sub, fmt in self._entries(0x1600):
+            size = struct.calcsize(fmt)
+            if off + size > len(data):
                 return
             self.on_pdo(index, sub, struct.unpack_from(fmt, data, off)[0])
-            off += bits // 8
+            off += size
 
     def on_pdo(self, index: int, subindex: int, value: int) -> None:
         """A value received by RPDO (applied at the next SYNC by a synchronous device)."""
@@ -136,16 +155,13 @@ class _Device:
         """The TPDOs of this SYNC, from the live values."""
         if self.silent or self.node.nmt.state != "OPERATIONAL":
             return
-        for comm, mapping in ((0x1800, 0x1A00), (0x1801, 0x1A01)):
-            if comm not in self.node.object_dictionary or not self._pdo_enabled(comm):
+        live = self._live
+        for comm, mapping in self._tpdos:
+            if not self._pdo_enabled(comm):
                 continue
-            data = bytearray()
-            for index, sub, bits in self._entries(mapping):
-                od = self._od(index, sub)
-                data += struct.pack(FMT[(bits, od.data_type in SIGNED)],
-                                    self._live.get((index, sub), 0))
-            cob = struct.unpack("<I", self.node.get_data(comm, 1))[0] & 0x7FF
-            self.network.send_message(cob, bytes(data))
+            data = b"".join(struct.pack(fmt, live.get((index, sub), 0))
+                            for index, sub, fmt in self._entries(mapping))
+            self.network.send_message(self._comm(comm)[0] & 0x7FF, data)
 
     def _od(self, index: int, sub: int):
         obj = self.node.object_dictionary[index]
@@ -313,8 +329,9 @@ class SyncHub:
     """One SYNC = one plant step: every drive takes its torque, the plant steps, every
     device reports. Subscribed once to 0x80 on the devices' network."""
 
-    def __init__(self, network, plant: Plant, devices: list[_Device]):
+    def __init__(self, network, plant: Plant, devices: list[_Device], substeps: int = 1):
         self.plant, self.devices = plant, devices
+        self.substeps = substeps      # plant steps per SYNC (SYNC period / plant timestep)
         self.syncs = 0
         self.lock = threading.Lock()
         network.subscribe(0x80, self._on_sync)
@@ -324,7 +341,8 @@ class SyncHub:
             for d in self.devices:
                 if isinstance(d, EmulatedDrive):
                     d.apply_sync()
-            self.plant.step()
+            for _ in range(self.substeps):
+                self.plant.step()
             self.syncs += 1
             for d in self.devices:
                 d.produce()

@@ -16,7 +16,7 @@ from drivers.errors import DriverConfigError, DriverNotAvailable, DriverStateErr
 
 def test_registry_is_lazy_and_names_what_it_knows():
     assert {"pylon", "file", "sim"} <= set(registry.available("camera"))
-    with pytest.raises(DriverNotAvailable, match=r"known: file, pylon, sim"):
+    with pytest.raises(DriverNotAvailable, match=r"known: file, pylon, shm, sim"):
         registry.driver_class("camera", "gige-magic")
     with pytest.raises(DriverConfigError, match=r"camera driver 'file' has no option "
                                                 r"exposure_ms \(options: path, fps"):

@@ -87,7 +87,8 @@ def run(config_path: str | None, duration_s: float = 10.0, environ=None) -> dict
             svc.send(Command.SUSPEND)
             svc.send(Command.FREERUN, 1.0, to="vision")
             cpu = int(svc.state("rt_cpu"))
-            prio = cfg.loop.sched_fifo_priority if svc.state("rt_fifo") else 0
+            py_fifo = bool(svc.state("rt_fifo"))
+            prio = cfg.loop.sched_fifo_priority if py_fifo else 0
             ticks = int(duration_s * cfg.loop.rate_hz)
             res = subprocess.run([str(exe), str(period_us * 1000), str(ticks), str(prio),
                                   str(max(cpu, 0))], capture_output=True, text=True,
@@ -108,8 +109,7 @@ def run(config_path: str | None, duration_s: float = 10.0, environ=None) -> dict
         "compute_us": {"median": comp["p50_us"], "p99": comp["p99_us"], "max": comp["max_us"]},
         "tick_work_us": {"median": work["p50_us"], "p99": work["p99_us"]},
         "ticks": int(h["late_hist"].sum()),
-        "sched_fifo": {"python": bool(svc.state("rt_fifo")) if svc.ch else None,
-                       "c": c["fifo"]},
+        "sched_fifo": {"python": py_fifo, "c": c["fifo"]},
         "cables_done": len(cables), "vision": cfg.sim.service_vision,
     }
 

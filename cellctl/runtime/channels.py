@@ -58,13 +58,16 @@ def command_layout() -> Layout:
 
 def state_layout(n_wires: int) -> Layout:
     return Layout([
-        ("ready", 1), ("pid", 1), ("tick", 1), ("t_s", 1), ("wall_s", 1), ("cable_id", 1),
-        ("seed", 1), ("mode", 1), ("phase", 1), ("target", 1), ("grip", 1), ("q", 3),
-        ("qd", 3), ("tau_nm", 3), ("x_px", 2), ("xo_px", 2), ("V", 1), ("late_us", 1),
+        ("ready", 1), ("pid", 1), ("origin", 1), ("tick", 1), ("t_s", 1), ("wall_s", 1),
+        ("cable_id", 1), ("seed", 1), ("mode", 1), ("phase", 1), ("target", 1), ("grip", 1),
+        ("q", 3), ("qd", 3), ("tau_nm", 3), ("x_px", 2), ("xo_px", 2), ("V", 1), ("late_us", 1),
         ("compute_us", 1), ("late_1ms", 1), ("missed_in_row", 1), ("frames", 1),
         ("w", n_wires), ("a", n_wires), ("cmd_ack", 1), ("fault_code", 1), ("fault_arg", 1),
         ("fault_t", 1), ("fault_seq", 1), ("rt_fifo", 1), ("rt_locked", 1), ("rt_cpu", 1),
     ])
+
+
+RING = 64   # ticks of the gripper's image point kept for the vision process
 
 
 def world_layout(n_wires: int, points_per_wire: int) -> Layout:
@@ -73,6 +76,7 @@ def world_layout(n_wires: int, points_per_wire: int) -> Layout:
         ("gripper_closed", 1), ("held", 1), ("carrier", 1), ("gripper_px", 2),
         ("gripper_vel", 2), ("seated", n_wires), ("known", n_wires),
         ("tips_px", 2 * n_wires), ("points_m", 2 * n_wires * points_per_wire),
+        ("ring_head", 1), ("ring", 3 * RING),
     ])
 
 
@@ -87,7 +91,8 @@ def vision_layout(n_wires: int) -> Layout:
 EVENT_WIDTH = 4      # cable_id, t_s, kind, wire
 CYCLE_FIELDS = ("cable_id", "seed", "outcome", "cycle_time_s", "regrasps", "realigns",
                 "fault_code", "fault_arg", "t_end_s", "seated_truth", "n_wires",
-                "late_1ms", "vision_frames")
+                "late_1ms", "vision_frames", "late_device", "max_tau0", "max_tau1",
+                "max_tau2")
 OUTCOMES = ("done", "rejected", "stopped")
 
 

@@ -12,6 +12,7 @@ few messages it has (real-time set-up refused) are printed before it starts.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import signal
@@ -26,6 +27,7 @@ from cellctl.control import Decision, TwoLevelController
 from cellctl.runtime.channels import (
     CYCLE_FIELDS,
     OUTCOMES,
+    RING,
     Channels,
     Command,
     CommandReader,
@@ -58,6 +60,9 @@ class CableBook:
         self.realigns = 0
         self.late0 = 0
         self.frames0 = 0
+        self.t_start = 0.0
+        self.late_dev0 = 0
+        self.max_tau = [0.0, 0.0, 0.0]
 
 
 class ControlProcess:
@@ -71,16 +76,24 @@ class ControlProcess:
         self.recipe = recipe
         self.n = len(recipe.wires)
         self.period = 1.0 / cfg.loop.rate_hz
-        if abs(cfg.sim.timestep_s - self.period) > 1e-12:
-            raise ValueError(f"sim.timestep_s ({cfg.sim.timestep_s}) must equal the loop "
-                             f"period 1/loop.rate_hz ({self.period}) on the simulated cell")
-        self.cell = SimCell(cfg, recipe, scenario)
-        self.cell.load(0)   # an empty fixture would do; the arm needs a world to stand in
+        self.t = 0.0
+        self.simulated = cfg.drivers.simulated
         self.ctrl = TwoLevelController.from_config(cfg, recipe)
         est = TipEstimator(self.n, 1.0 / cfg.camera.fps)
         self.wires = SharedWires(ch.vision, est)
-        self.loop: ControlLoop = build_sim_loop(cfg, self.ctrl, self.cell, self.wires)
-        self.loop.sup.hold_here(self.cell.world.data.qpos[0:3].tolist())
+        self.cell = None
+        if self.simulated:
+            if abs(cfg.sim.timestep_s - self.period) > 1e-12:
+                raise ValueError(f"sim.timestep_s ({cfg.sim.timestep_s}) must equal the loop "
+                                 f"period 1/loop.rate_hz ({self.period}) on the simulated cell")
+            self.cell = SimCell(cfg, recipe, scenario)
+            self.cell.load(0)   # an empty fixture would do; the arm needs a world to stand in
+            self.loop: ControlLoop = build_sim_loop(cfg, self.ctrl, self.cell, self.wires)
+        else:
+            self.loop = build_device_loop(cfg, self.ctrl, self.wires)
+        if self.simulated:
+            self.loop.sup.hold_here(self._q())
+        self.origin = time.monotonic()      # t = 0 of the devices' clock (not simulated)
         self.cmds = CommandReader(ch.cmd_control)
         self.book = CableBook()
         self.t = 0.0
@@ -102,6 +115,10 @@ class ControlProcess:
         self._work_hist = tm.field("work_hist")
         self._tticks = tm.field("ticks")
         self._ppid = os.getppid()
+        self._ring = ch.world.field("ring")
+        self._ring_head = ch.world.field("ring_head")
+        self._ring_k = 0
+        self._tick_info = 0
 
     # ---- commands -----------------------------------------------------------------
     def handle(self, cid: int, kind: Command, arg: float, deadlines: Deadlines) -> None:
@@ -115,7 +132,7 @@ class ControlProcess:
             loop.request_stop(self.t, name)
             self._take_fault()
         elif kind is Command.RESET:
-            loop.reset(self.cell.world.data.qpos[0:3].tolist())
+            loop.reset(self._q())
         elif kind is Command.SHUTDOWN:
             self.suspended = False
             deadlines.reanchor()
@@ -147,21 +164,31 @@ class ControlProcess:
 
         threading.Thread(target=spin, daemon=True).start()
 
+    def _q(self) -> list[float]:
+        """The joints where they are now (for holding them)."""
+        return list(self.loop.motion.read(self.t).q)
+
     def _start_cable(self, seed: int) -> None:
-        self.cell.load(seed)
-        self.loop.sup.hold_here(self.cell.world.data.qpos[0:3].tolist())
-        self.book.cable_id += 1
-        self.book.seed = seed
-        self.book.active = True
-        self.book.regrasps = self.book.realigns = 0
-        self.book.late0 = self.late_1ms
-        self.book.frames0 = self.wires.frames
-        self.t = 0.0
-        self.next_frame_t = 0.0
-        self.wires.cable_id = float(self.book.cable_id)
-        self._publish_world(force=True)
-        self._wait_vision_on_cable()
-        self.loop.begin_cable(0.0)
+        book = self.book
+        book.cable_id += 1
+        book.seed = seed
+        book.active = True
+        book.regrasps = book.realigns = 0
+        book.late0 = self.late_1ms
+        book.frames0 = self.wires.frames
+        book.late_dev0 = self.loop.last_state.late_cycles
+        book.max_tau = [0.0, 0.0, 0.0]
+        self.wires.cable_id = float(book.cable_id)
+        if self.simulated:
+            # the simulated conveyor: a new world, time from 0, the camera on it
+            self.cell.load(seed)
+            self.loop.sup.hold_here(self._q())
+            self.t = 0.0
+            self.next_frame_t = 0.0
+            self._publish_world(force=True)
+            self._wait_vision_on_cable()
+        book.t_start = self.t
+        self.loop.begin_cable(self.t)
 
     def _wait_vision_on_cable(self, timeout_s: float = 10.0) -> None:
         """The simulated conveyor has indexed when the camera sees the new cable: wait
@@ -176,6 +203,12 @@ class ControlProcess:
     # ---- bookkeeping after a tick ---------------------------------------------------
     def after_tick(self, decision) -> None:
         loop, book = self.loop, self.book
+        if book.active:
+            m, tau = book.max_tau, loop.tau_nm
+            for j in range(3):
+                a = tau[j] if tau[j] >= 0.0 else -tau[j]
+                if a > m[j]:
+                    m[j] = a
         if decision is not None:
             kind, wire = decision
             self.ch.events.append((book.cable_id, self.t, float(_DECISION_EVENT[kind]),
@@ -190,10 +223,10 @@ class ControlProcess:
                 # in the record says what the world holds)
                 self._finish("done", None)
         self._take_fault()
-        if book.active and self.t >= self.max_time_s:
+        if book.active and self.t - book.t_start >= self.max_time_s:
             f = Fault("timeout", self.t, recorder=loop.recorder.snapshot())
             loop.cable_fault = f
-            loop.end_cable(self.cell.world.data.qpos[0:3].tolist())
+            loop.end_cable(self._q())
             self._publish_fault(f)
             self._finish("rejected", f)
 
@@ -215,16 +248,19 @@ class ControlProcess:
         book = self.book
         book.active = False
         if outcome == "done":
-            self.loop.end_cable(self.cell.world.data.qpos[0:3].tolist())
+            self.loop.end_cable(self._q())
         code, arg = fault.encode() if fault is not None else (0.0, -1.0)
-        truth = sum(self.cell.world.seated())
+        truth = sum(self.cell.world.seated()) if self.cell is not None else -1
         row = {"cable_id": book.cable_id, "seed": book.seed,
                "outcome": OUTCOMES.index(outcome),
-               "cycle_time_s": self.t if outcome == "done" else math.nan,
+               "cycle_time_s": self.t - book.t_start if outcome == "done" else math.nan,
                "regrasps": book.regrasps, "realigns": book.realigns, "fault_code": code,
                "fault_arg": arg, "t_end_s": self.t, "seated_truth": truth, "n_wires": self.n,
                "late_1ms": self.late_1ms - book.late0,
-               "vision_frames": self.wires.frames - book.frames0}
+               "vision_frames": self.wires.frames - book.frames0,
+               "late_device": self.loop.last_state.late_cycles - book.late_dev0,
+               "max_tau0": book.max_tau[0], "max_tau1": book.max_tau[1],
+               "max_tau2": book.max_tau[2]}
         self.ch.cycles.append([float(row[k]) for k in CYCLE_FIELDS])
 
     def _publish_fault(self, fault: Fault) -> None:
@@ -245,8 +281,8 @@ class ControlProcess:
     # ---- publishing ---------------------------------------------------------------
     def publish_state(self, late_s: float, compute_us: float) -> None:
         loop, out, book = self.loop, self.ctrl.out, self.book
-        q = self.cell.world.data.qpos
-        qd = self.cell.world.data.qvel
+        js = loop.last_state
+        q, qd = js.q, js.qd
         tau = loop.tau_nm
         x, xo = out.x_px, out.xo_px
         self.ch.state.put(self._state_off, (
@@ -258,8 +294,36 @@ class ControlProcess:
             float(self.late_1ms), float(loop.sup.missed_in_row), float(self.wires.frames),
             *out.w_values, *out.a_values))
 
+    def _publish_control_info(self) -> None:
+        """Devices' cell: what the vision process needs of the loop — the gripper's
+        image point on a ring of recent ticks (it interpolates at each exposure), the
+        held and carried wire, seated and known wires, the cable — every few ticks."""
+        out, ctrl = self.ctrl.out, self.ctrl
+        blk = self.ch.world
+        k = self._ring_k = (self._ring_k + 1) % RING
+        x, xd = out.x_px, out.xd_px_s
+        blk.begin()
+        ring = self._ring
+        ring[3 * k:3 * k + 3] = (self.t, x[0], x[1])
+        self._ring_head[0] = k
+        self._tick_info += 1
+        if self._tick_info >= 5:
+            self._tick_info = 0
+            held = ctrl.held_wire if self.loop.grip else None
+            carried = ctrl.carried_wire
+            vals = [self.t, float(self.book.cable_id), float(self.book.seed),
+                    float(self.frame_k), 0.0, 0.0, 0.0,
+                    -1.0 if held is None else float(held),
+                    -1.0 if carried is None else float(carried), x[0], x[1], xd[0], xd[1],
+                    *[float(v) for v in ctrl.seated], *[float(v) for v in ctrl.wires_known]]
+            blk.data[:len(vals)] = vals
+        blk.end()
+
     def _publish_world(self, force: bool = False) -> None:
         """The simulated cell as the camera exposes it, once per frame period."""
+        if not self.simulated:
+            self._publish_control_info()
+            return
         if not force and self.t + 1e-9 < self.next_frame_t:
             return
         self.next_frame_t = (math.floor(self.t / self.frame_period + 1e-9) + 1) * self.frame_period
@@ -292,11 +356,17 @@ class ControlProcess:
 
     # ---- the loop -----------------------------------------------------------------
     def run(self, rt_report) -> int:
+        if not self.simulated:
+            for d in (self.loop.motion, self.loop.gripper):
+                d.activate()
+            self.loop.last_state = self.loop.motion.read(0.0)
+            self.loop.sup.hold_here(self._q())
         st = self.ch.state
         st.put(st.layout.offset("rt_fifo"), (1.0 if rt_report.fifo else 0.0,
                                              1.0 if rt_report.memory_locked else 0.0,
                                              -1.0 if rt_report.cpu is None else rt_report.cpu))
         st.put(st.layout.offset("pid"), (float(os.getpid()),))
+        st.put(st.layout.offset("origin"), (self.origin,))
         dl = Deadlines(self.period, self.cfg.loop.spin_us * 1e-6)
         self._publish_world(force=True)
         self.publish_state(0.0, 0.0)
@@ -334,7 +404,8 @@ class ControlProcess:
             self.after_tick(decision)
             if late > 1e-3:
                 self.late_1ms += 1
-            self.t += self.period
+            # the simulated cell's clock is its tick count; devices run on the real clock
+            self.t = self.t + self.period if self.simulated else mono() - self.origin
             self._publish_world()
             loop.compute_us = tick_us
             self.publish_state(late, tick_us)
@@ -346,6 +417,35 @@ class ControlProcess:
                 check_parent = 0
                 if os.getppid() != self._ppid:   # the service died: stop, then exit
                     self.stop_flag = True
+
+
+def make_driver(kind: str, choice, base_dir: str):
+    """A driver from the config's `drivers.<kind>`; relative files are resolved against
+    the config's folder for the drivers that take `base_dir`."""
+    import inspect
+
+    from drivers import registry
+
+    opts = dict(choice.options)
+    if "base_dir" in inspect.signature(registry.driver_class(kind, choice.name)).parameters:
+        opts.setdefault("base_dir", base_dir)
+    return registry.make(kind, choice.name, **opts)
+
+
+def build_device_loop(cfg: CellConfig, ctrl: TwoLevelController, wires) -> ControlLoop:
+    """The control loop on the configured devices, commissioned here (configure); they
+    are enabled (activate) right before the first tick, so the drives' watch on the
+    master's heartbeat starts with the cyclic loop. A device that cannot be
+    commissioned is a DriverError naming it."""
+    from cellctl.runtime.recorder import FlightRecorder
+    from cellctl.runtime.supervision import Supervisor
+
+    motion = make_driver("motion", cfg.drivers.motion, cfg.source_dir)
+    gripper = make_driver("gripper", cfg.drivers.gripper, cfg.source_dir)
+    for d in (motion, gripper):
+        d.configure()
+    rec = FlightRecorder(int(cfg.loop.recorder_s * cfg.loop.rate_hz))
+    return ControlLoop(ctrl, motion, gripper, wires, Supervisor(cfg, ctrl.robot.arm), rec)
 
 
 def _fault_name(code: int) -> str | None:
@@ -374,6 +474,9 @@ def main(config_path: str | None, prefix: str, scenario: str, recipe: str | None
     try:
         return proc.run(rep)
     finally:
+        for d in (proc.loop.gripper, proc.loop.motion):
+            with contextlib.suppress(Exception):   # closing: a device already gone is fine
+                d.cleanup()
         ch.close()
 
 

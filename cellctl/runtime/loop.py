@@ -38,6 +38,7 @@ class ControlLoop:
         self.new_fault: Fault | None = None    # raised and not yet taken (pop_fault)
         self.cable_fault: Fault | None = None  # the cable in work was given up
         self.compute_us = 0.0                  # of the previous tick, for the recorder
+        self.last_state = motion.read(0.0) if motion.state.value == "active" else None
         self._robot = ctrl.robot
 
     @property
@@ -101,6 +102,7 @@ class ControlLoop:
             self._raise(Fault("driver_error", t, detail=str(e)))
             self._stop_step(t, None)
             return None
+        self.last_state = js
         fault = sup.check_state(t, js)
         if fault is None and (late_s > 0.0 or sup.missed_in_row):
             fault = sup.check_deadline(t, late_s)
@@ -186,15 +188,16 @@ class ControlLoop:
         tau = self.tau_nm
         if js is None:
             q = qd = (float("nan"),) * 3
+            age = float("nan")
         else:
-            q, qd = js.q, js.qd
+            q, qd, age = js.q, js.qd, js.age_s
         x, xo = out.x_px, out.xo_px
         self.recorder.record((
             self.ticks, t, late_s * 1e6, self.compute_us,
             q[0], q[1], q[2], qd[0], qd[1], qd[2], tau[0], tau[1], tau[2],
             x[0], x[1], xo[0], xo[1], PHASE_CODE[out.phase],
             -1 if out.target is None else out.target, out.V, 1.0 if self.grip else 0.0,
-            int(self.sup.mode)))
+            int(self.sup.mode), age * 1e3))
 
 
 __all__ = ["ControlLoop", "Decision"]

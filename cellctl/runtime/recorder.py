@@ -13,7 +13,7 @@ import numpy as np
 COLUMNS: tuple[str, ...] = (
     "tick", "t_s", "late_us", "compute_us",
     "q0", "q1", "q2", "qd0", "qd1", "qd2", "tau0_nm", "tau1_nm", "tau2_nm",
-    "x_px", "y_px", "xo_px", "yo_px", "phase", "target", "V", "grip", "mode",
+    "x_px", "y_px", "xo_px", "yo_px", "phase", "target", "V", "grip", "mode", "age_ms",
 )
 COL = {name: i for i, name in enumerate(COLUMNS)}
 DTYPE = np.dtype([(c, "f8") for c in COLUMNS])

@@ -59,6 +59,8 @@ class CableRecord:
     seated_truth: int
     n_wires: int
     late_1ms: int
+    late_device: int = 0                    # cycles whose device data came late
+    max_abs_torque_nm: tuple = (0.0, 0.0, 0.0)
 
     def as_json(self) -> dict:
         return {"event": "cable", **self.__dict__}
@@ -231,7 +233,9 @@ class CellService:
             rec = CableRecord(int(d["cable_id"]), int(d["seed"]), OUTCOMES[int(d["outcome"])],
                               None if ct != ct else round(ct, 3), int(d["regrasps"]),
                               int(d["realigns"]), f.label if f else None,
-                              int(d["seated_truth"]), int(d["n_wires"]), int(d["late_1ms"]))
+                              int(d["seated_truth"]), int(d["n_wires"]), int(d["late_1ms"]),
+                              int(d["late_device"]),
+                              tuple(round(d[f"max_tau{j}"], 3) for j in range(3)))
             self.records.append(rec)
             new_rec.append(rec)
             self.log(rec.as_json())

@@ -17,6 +17,7 @@ import math
 import signal
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -153,8 +154,69 @@ class VisionProcess:
         self.ch.vision.put(0, vals)
 
     # ---- the loop -----------------------------------------------------------------
+    # ---- a camera of the devices (HIL, a real cell) ---------------------------------
+    def _open_camera(self) -> None:
+        from cellctl.runtime.control_process import make_driver
+        from cellctl.vision.colors import ColorTable
+        from cellctl.vision.pipeline import WireDetector
+
+        cfg = self.cfg
+        self.camera = make_driver("camera", cfg.drivers.camera, cfg.source_dir)
+        self.camera.configure()
+        self.camera.activate()
+        v = cfg.vision
+        colors = (ColorTable.load(str(Path(cfg.source_dir) / v.colors_file), self.recipe)
+                  if v.colors_file else ColorTable.from_recipe(self.recipe))
+        self.detector = WireDetector(colors, cfg.camera.pixel_format,
+                                     wire_width_px=v.wire_width_px,
+                                     gripper_radius_px=v.gripper_radius_px,
+                                     sheath_px=tuple(v.sheath_px))
+        self._last_frame_id = -1
+
+    def _gripper_at(self, t: float) -> tuple[float, float]:
+        """The gripper's image point at time t, from the loop's ring of recent ticks."""
+        ring = self._wv("ring").reshape(-1, 3)
+        head = int(self._wv("ring_head")[0])
+        order = np.roll(np.arange(len(ring)), -(head + 1))
+        r = ring[order]
+        r = r[r[:, 0] > 0]
+        if len(r) == 0:
+            g = self._wv("gripper_px")
+            return float(g[0]), float(g[1])
+        return (float(np.interp(t, r[:, 0], r[:, 1])), float(np.interp(t, r[:, 0], r[:, 2])))
+
+    def _device_frame(self) -> None:
+        """One frame of a real (or HIL) camera: stamped by the camera, mapped to the
+        loop's clock, detected, and given to the estimator at once (its latency is real)."""
+        from cellctl.vision.pipeline import measurements
+
+        frame = self.camera.latest()
+        if frame is None or frame.id == self._last_frame_id or self.frozen:
+            return
+        self._last_frame_id = frame.id
+        origin = float(self.ch.state.data[self._origin_off])
+        t_cap = frame.t - origin
+        predicted, _ = self.est.predict(t_cap)
+        held = int(self._wv("held")[0])
+        gx, gy = self._gripper_at(t_cap)
+        tips = self.detector.detect(frame.image, predicted=predicted, gripper_px=(gx, gy),
+                                    held=None if held < 0 else held)
+        strict = [bool(s or k) for s, k in zip(self._wv("seated") > 0.5,
+                                                self._wv("known") > 0.5, strict=True)]
+        tips = measurements(tips, self.cfg.vision.min_confidence, strict)
+        gv = self._wv("gripper_vel")
+        self.est.record_gripper(t_cap, gx, gy, float(gv[0]), float(gv[1]))
+        carrier = int(self._wv("carrier")[0])
+        self.est.set_carrier(None if carrier < 0 else carrier)
+        self.est.update(t_cap, tips)
+        self.frames += 1
+        self._publish(t_cap)
+
     def run(self) -> int:
         import os
+
+        if not self.cfg.drivers.simulated:
+            return self._run_devices()
 
         world, state = self.ch.world, self.ch.state
         ppid, k = os.getppid(), 0
@@ -192,6 +254,38 @@ class VisionProcess:
                 self._frame()
             self._deliver(float(state.data[self._t_off]))
             time.sleep(0.0005)
+
+
+    def _run_devices(self) -> int:
+        import os
+
+        self._open_camera()
+        self._origin_off = self.ch.state.layout.offset("origin")
+        world = self.ch.world
+        ppid, k = os.getppid(), 0
+        try:
+            while True:
+                k += 1
+                if k % 200 == 0 and os.getppid() != ppid:
+                    return 0
+                cmd = self.cmds.poll()
+                if cmd is not None:
+                    if cmd[1] is Command.SHUTDOWN:
+                        return 0
+                    if cmd[1] is Command.FREEZE:
+                        self.frozen = cmd[2] > 0.5
+                    elif cmd[1] is Command.POISON:
+                        self.poison = True
+                if world.read(self._wbuf):
+                    cid = int(self._wv("cable_id")[0])
+                    if cid != self.cable_id:
+                        self.cable_id = cid
+                        self.est.reset()
+                        self._publish(-1e9, frame=-1.0)
+                self._device_frame()
+                time.sleep(0.0005)
+        finally:
+            self.camera.cleanup()
 
 
 def main(config_path: str | None, prefix: str, scenario: str, recipe: str | None = None,

@@ -1,0 +1,122 @@
+"""`cellctl sim SCENARIO --hil`: one cable through the service's code path for real
+hardware, against the simulated cell served as devices by a child process.
+
+The HIL server (`python -m sim_backend serve`) is started with this run's port and
+camera block; the service runs with the config's device drivers (`canopen402` and
+`cia401` over python-can-remote, the `shm` camera) — exactly what a real cell runs,
+bar the bus interface; one cable is produced, then both stop. The JSON is that of
+`cellctl sim` (docs/design.md 3.2): the world's events from the HIL server, the
+controller's `home`/`fault`, the cycle record's figures, plus `hil` facts (late
+device cycles, SYNCs served, frames rendered).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import secrets
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from cellctl.config import REPO_ROOT, load_config
+from cellctl.runtime.service import CellService, ServiceOptions
+
+HIL_CONFIG = REPO_ROOT / "config" / "hil.yaml"
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def hil_environ(port: int, camera: str) -> dict[str, str]:
+    url = f"ws://127.0.0.1:{port}/"
+    return {"CELLCTL__HIL__PORT": str(port), "CELLCTL__HIL__CAMERA_SHM": camera,
+            "CELLCTL__DRIVERS__MOTION__OPTIONS__CHANNEL": url,
+            "CELLCTL__DRIVERS__GRIPPER__OPTIONS__CHANNEL": url,
+            "CELLCTL__DRIVERS__CAMERA__OPTIONS__NAME": camera}
+
+
+def start_server(config: str, scenario: str, seed: int, env: dict[str, str],
+                 events_file: str, timeout_s: float = 60.0) -> subprocess.Popen:
+    p = subprocess.Popen([sys.executable, "-m", "sim_backend", "serve", "--config", config,
+                          "--scenario", scenario, "--seed", str(seed), "--events",
+                          events_file], env={**os.environ, **env}, stdout=subprocess.PIPE,
+                         stdin=subprocess.DEVNULL, text=True)
+    t0 = time.monotonic()
+    line = p.stdout.readline()
+    if not line.startswith('{"event": "hil_ready"'):
+        p.kill()
+        raise RuntimeError(f"the HIL server did not start ({line.strip() or 'no output'})")
+    if time.monotonic() - t0 > timeout_s:
+        raise RuntimeError("the HIL server took too long to start")
+    return p
+
+
+def run(scenario: str, seed: int = 0, config: str | None = None) -> dict:
+    config = str(config or HIL_CONFIG)
+    cfg = load_config(config)
+    recipe = cfg.load_recipe()
+    port = _free_port()
+    camera = f"cellctl_hil_{os.getpid()}_{secrets.token_hex(2)}"
+    env = hil_environ(port, camera)
+    lines: list[dict] = []
+    wall0 = time.perf_counter()
+    with tempfile.TemporaryDirectory() as tmp:
+        events_file = str(Path(tmp) / "events.json")
+        server = start_server(config, scenario, seed, env, events_file)
+        try:
+            svc = CellService(ServiceOptions(config_path=config, environ={**os.environ, **env},
+                                             cables=1, first_seed=seed, log=lines.append,
+                                             data_dir=tmp))
+            t_start = time.perf_counter()
+            svc.start()
+            commissioning_s = time.perf_counter() - t_start
+            try:
+                svc.produce()
+            finally:
+                svc.shutdown()
+        finally:
+            server.send_signal(signal.SIGTERM)
+            try:
+                server.wait(10)
+            except subprocess.TimeoutExpired:
+                server.kill()
+        world = json.loads(Path(events_file).read_text()) if Path(events_file).exists() else {}
+    rec = svc.records[0] if svc.records else None
+    events = list(world.get("events", []))
+    if rec is not None and rec.outcome == "done":
+        events.append({"t": round(rec.cycle_time_s, 4), "kind": "home", "wire": None})
+    fault = rec.fault if rec is not None else "no cable record"
+    if fault:
+        events.append({"t": world.get("sim_time_s"), "kind": "fault", "wire": None})
+    events.sort(key=lambda e: e["t"] if e["t"] is not None else 1e9)
+    seated = world.get("seated", [False] * len(recipe.wires))
+    order = []
+    for e in reversed([e for e in events if e["kind"] == "seated"]):
+        if e["wire"] not in order:
+            order.insert(0, e["wire"])
+    grasps = sum(e["kind"] == "grasped" for e in events)
+    success = bool(rec is not None and rec.outcome == "done" and all(seated))
+    return {
+        "scenario": scenario, "seed": seed, "recipe": recipe.name, "success": success,
+        "aligned_order": [w for w in order if seated[recipe.colors.index(w)]],
+        "events": events,
+        "cycle_time_s": rec.cycle_time_s if rec is not None else None,
+        "regrasps": max(0, grasps - len(recipe.wires)),
+        "realigns": sum(e["kind"] == "escaped" for e in events),
+        "max_abs_torque_nm": list(rec.max_abs_torque_nm) if rec else None,
+        "sim_time_s": world.get("sim_time_s"), "wall_time_s": round(time.perf_counter() - wall0, 3),
+        "vision": "pipeline", "disturbance": world.get("disturbance", ""), "fault": fault,
+        "hil": {"commissioning_s": round(commissioning_s, 3), "syncs": world.get("syncs"),
+                "frames": world.get("frames"),
+                "late_device_cycles": rec.late_device if rec else None,
+                "loop_late_1ms": rec.late_1ms if rec else None,
+                "service_faults": [f.fault.label for f in svc.faults]},
+    }

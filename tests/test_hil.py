@@ -1,0 +1,107 @@
+"""Hardware-in-the-loop: `python -m sim_backend serve` as its own process — emulated
+CiA 402 drives and a CiA 401 module behind python-can-remote on 127.0.0.1, the camera
+in shared memory — and the service's device drivers against it from this process:
+commissioning with read-back over the link between processes, the cyclic exchange
+moving the simulated arm, the valve and its jaw switch, and the camera's frames."""
+
+import json
+import os
+import secrets
+import time
+
+import pytest
+
+pytest.importorskip("can_remote")
+
+from cellctl import hilrun
+from cellctl.config import load_config
+from cellctl.runtime.control_process import make_driver
+from drivers.base import MotionFault
+
+
+@pytest.fixture(scope="module")
+def hil(tmp_path_factory):
+    port = hilrun._free_port()
+    camera = f"cellctl_hil_test_{secrets.token_hex(3)}"
+    env = hilrun.hil_environ(port, camera)
+    events = str(tmp_path_factory.mktemp("hil") / "events.json")
+    server = hilrun.start_server(str(hilrun.HIL_CONFIG), "exp1", 0, env, events)
+    cfg = load_config(hilrun.HIL_CONFIG, {**os.environ, **env})
+    yield cfg, events
+    server.terminate()
+    server.wait(10)
+
+
+def test_drives_and_valve_commission_over_the_link_and_move_the_simulated_arm(hil):
+    cfg, _events = hil
+    motion = make_driver("motion", cfg.drivers.motion, cfg.source_dir)
+    gripper = make_driver("gripper", cfg.drivers.gripper, cfg.source_dir)
+    t0 = time.monotonic()
+    motion.configure()
+    gripper.configure()
+    commissioning_s = time.monotonic() - t0
+    motion.activate()
+    gripper.activate()
+    try:
+        assert set(motion.commissioned) == {1, 2, 3}
+        assert motion.commissioned[3]["0x6060:0"] == 10
+        assert gripper.commissioned[10]["0x1017:0"] == 100
+        assert commissioning_s < 10.0
+        q0 = motion.read(0.0).q
+        # a small shoulder torque with Z's weight held, for 0.3 s at the loop's rate
+        end = time.monotonic() + 0.3
+        while time.monotonic() < end:
+            s = motion.read(0.0)
+            motion.write(0.0, (0.3, 0.0, 5.9))
+            gripper.write(0.0, True)
+            time.sleep(0.001)
+        s = motion.read(0.0)
+        assert not s.faults & (MotionFault.DRIVE_FAULT | MotionFault.HEARTBEAT_LOST
+                               | MotionFault.BUS_ERROR | MotionFault.EMERGENCY)
+        assert s.q[0] > q0[0] + 1e-4                 # the world moved with the torque
+        assert s.late_cycles >= 0
+        g = gripper.read(0.0)
+        assert g.commanded_closed and g.closed        # the jaw switch of the world
+    finally:
+        gripper.cleanup()
+        motion.cleanup()
+
+
+def test_the_camera_delivers_rendered_frames_with_exposure_times(hil):
+    cfg, _ = hil
+    cam = make_driver("camera", cfg.drivers.camera, cfg.source_dir)
+    cam.configure()
+    cam.activate()
+    try:
+        # frames come as the world steps: drive it with a master's SYNCs
+        motion = make_driver("motion", cfg.drivers.motion, cfg.source_dir)
+        motion.configure()
+        motion.activate()
+        frames = []
+        end = time.monotonic() + 0.5
+        while time.monotonic() < end:
+            motion.read(0.0)
+            motion.write(0.0, (0.0, 0.0, 5.9))
+            f = cam.latest()
+            if f is not None and (not frames or f.id != frames[-1].id):
+                frames.append(f)
+            time.sleep(0.001)
+        motion.cleanup()
+        assert len(frames) >= 5
+        assert frames[0].image.shape == (cfg.camera.height_px, cfg.camera.width_px)
+        assert frames[0].pixel_format == "BayerBG8"
+        ts = [f.t for f in frames]
+        assert ts == sorted(ts) and ts[-1] <= time.monotonic()
+    finally:
+        cam.cleanup()
+
+
+def test_the_server_reports_the_worlds_events_at_exit(tmp_path):
+    port = hilrun._free_port()
+    env = hilrun.hil_environ(port, f"cellctl_hil_test_{secrets.token_hex(3)}")
+    events = tmp_path / "events.json"
+    server = hilrun.start_server(str(hilrun.HIL_CONFIG), "exp2", 3, env, str(events))
+    server.terminate()
+    server.wait(10)
+    ev = json.loads(events.read_text())
+    assert ev["disturbance"].startswith("green pulled out") and ev["seated"] == [False] * 4
