@@ -40,7 +40,8 @@ from pathlib import Path
 
 from drivers.axes import AxisUnits
 from drivers.base import JointState, MotionDriver, MotionFault
-from drivers.errors import DeviceNotFound, DriverConfigError, DriverNotAvailable
+from drivers.canopen_sdo import Commissioner, open_network
+from drivers.errors import DriverConfigError, DriverNotAvailable
 
 # CiA 402 controlwords and statusword states (mask, value)
 CW_SHUTDOWN, CW_SWITCH_ON, CW_ENABLE, CW_QUICK_STOP, CW_DISABLE, CW_FAULT_RESET = (
@@ -76,17 +77,6 @@ EMCY_CODES = {
     0x8120: "CAN in error passive", 0x8130: "heartbeat or life guard error",
     0x8140: "recovered from bus off", 0x8611: "following error", 0x8612: "reference limit",
 }
-
-
-def no_delay(bus) -> None:
-    """Over python-can-remote (a WebSocket), send each small frame at once: without
-    TCP_NODELAY, Nagle's algorithm meets delayed ACKs and holds frames for ~40 ms."""
-    import socket
-
-    sock = getattr(bus, "socket", None)
-    if isinstance(sock, socket.socket):
-        with contextlib.suppress(OSError):
-            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
 
 
 def describe_emcy(code: int) -> str:
@@ -252,23 +242,14 @@ class Canopen402(MotionDriver):
         self.tripped: MotionFault = MotionFault.NONE   # latched: quick stop sent
         self.late_cycles = 0
         self.bus_errors = 0
-        self.commissioned: dict[int, dict[str, int]] = {}
+        self.sdo = Commissioner("canopen402")
         self.rated_mnm: list[float] = [0.0] * self.n_axes   # from the config or 0x6076
 
     # ---- configure: commissioning with read-back -------------------------------------
     def on_configure(self) -> None:
-        import can
         import canopen
 
-        net = canopen.Network()
-        net.NOTIFIER_CYCLE = 0.1
-        try:
-            net.connect(**self.bus_args)
-        except (can.CanError, OSError, ValueError, ImportError) as e:
-            raise DeviceNotFound(f"canopen402: cannot open the CAN bus {self.bus_args}: "
-                                 f"{e}") from None
-        self.network = net
-        no_delay(net.bus)
+        net = self.network = open_network(self.bus_args, "canopen402")
         try:
             for ax, link in zip(self.axes, self.links, strict=True):
                 node = canopen.RemoteNode(ax.node_id, canopen.import_od(ax.eds, ax.node_id))
@@ -289,41 +270,6 @@ class Canopen402(MotionDriver):
             raise
         self._build_frames()
 
-    def _sdo_read(self, node, index: int, sub: int, fmt: str) -> int:
-        from canopen.sdo.exceptions import SdoAbortedError, SdoCommunicationError
-
-        try:
-            data = node.sdo.upload(index, sub)
-        except SdoCommunicationError as e:
-            raise DeviceNotFound(f"canopen402 node {node.id}: no answer reading "
-                                 f"0x{index:04X}:{sub} ({e})") from None
-        except SdoAbortedError as e:
-            raise DriverConfigError(f"canopen402 node {node.id}: reading 0x{index:04X}:{sub} "
-                                    f"aborted: {e}") from None
-        size = struct.calcsize(fmt)
-        if len(data) < size:
-            raise DriverConfigError(f"canopen402 node {node.id}: 0x{index:04X}:{sub} gave "
-                                    f"{len(data)} bytes, expected {size}")
-        return struct.unpack_from(fmt, data)[0]
-
-    def _sdo_write_verified(self, node, index: int, sub: int, fmt: str, value: int) -> None:
-        """Write one commissioning value and read it back; any difference fails."""
-        from canopen.sdo.exceptions import SdoAbortedError, SdoCommunicationError
-
-        what = f"canopen402 node {node.id}: 0x{index:04X}:{sub} = {value}"
-        try:
-            node.sdo.download(index, sub, struct.pack(fmt, value))
-        except SdoCommunicationError as e:
-            raise DriverConfigError(f"{what}: no answer ({e})") from None
-        except SdoAbortedError as e:
-            raise DriverConfigError(f"{what}: refused by the drive ({e})") from None
-        except struct.error as e:
-            raise DriverConfigError(f"{what}: does not fit the object ({e})") from None
-        got = self._sdo_read(node, index, sub, fmt)
-        if got != value:
-            raise DriverConfigError(f"{what}: read back {got}")
-        self.commissioned.setdefault(node.id, {})[f"0x{index:04X}:{sub}"] = value
-
     def _od_format(self, node, index: int, sub: int) -> str:
         obj = node.object_dictionary[index]
         if not hasattr(obj, "data_type"):
@@ -332,11 +278,11 @@ class Canopen402(MotionDriver):
             obj.data_type, "<I")
 
     def _commission(self, node, ax: DriveAxis) -> None:
-        dev = self._sdo_read(node, 0x1000, 0, "<I")
+        dev = self.sdo.read(node, 0x1000, 0, "<I")
         if dev & 0xFFFF != 402:
             raise DriverConfigError(f"canopen402 node {node.id}: device type 0x{dev:08X} is "
                                     "not a CiA 402 drive")
-        w = self._sdo_write_verified
+        w = self.sdo.write_verified
         w(node, 0x6060, 0, "<b", MODE_CST)
         w(node, 0x605A, 0, "<h", self.quick_stop_option)
         w(node, 0x1017, 0, "<H", self.heartbeat_ms)
@@ -347,52 +293,25 @@ class Canopen402(MotionDriver):
             w(node, index, sub, self._od_format(node, index, sub), value)
         rated = ax.rated_torque_mnm
         if rated is None:
-            rated = self._sdo_read(node, 0x6076, 0, "<I")
+            rated = self.sdo.read(node, 0x6076, 0, "<I")
             if rated <= 0:
                 raise DriverConfigError(f"canopen402 node {node.id}: 0x6076 (rated torque) is "
                                         "0: set rated_torque_mnm in the config")
         self.rated_mnm[self.axes.index(ax)] = float(rated)
-        mode = self._sdo_read(node, 0x6061, 0, "<b")
+        mode = self.sdo.read(node, 0x6061, 0, "<b")
         if mode != MODE_CST:
             raise DriverConfigError(f"canopen402 node {node.id}: 0x6061 shows mode {mode}, "
                                     f"not cyclic synchronous torque ({MODE_CST})")
 
     def _map_pdos(self, node, ax: DriveAxis) -> None:
         """RPDO1 ← controlword + target torque; TPDO1 → statusword + position + torque;
-        TPDO2 → velocity; all synchronous (transmission type 1). Read back entry by entry."""
+        TPDO2 → velocity; all synchronous (transmission type 1), each read back."""
         nid = ax.node_id
-        plan = [
-            (0x1400, 0x1600, 0x200 + nid, [(0x6040, 0, 16), (0x6071, 0, 16)]),
-            (0x1800, 0x1A00, 0x180 + nid, [(0x6041, 0, 16), (0x6064, 0, 32), (0x6077, 0, 16)]),
-            (0x1801, 0x1A01, 0x280 + nid, [(0x606C, 0, 32)]),
-        ]
-        for comm, mapping, cob, entries in plan:
-            what = f"canopen402 node {nid}: PDO 0x{mapping:04X}"
-            self._pdo_write(node, comm, mapping, cob, entries, what)
-            got = [self._sdo_read(node, mapping, k, "<I") for k in range(1, len(entries) + 1)]
-            n = self._sdo_read(node, mapping, 0, "<B")
-            want = [(i << 16) | (s << 8) | b for i, s, b in entries]
-            cob_back = self._sdo_read(node, comm, 1, "<I") & 0x9FFFFFFF
-            trans = self._sdo_read(node, comm, 2, "<B")
-            if n != len(entries) or got != want or cob_back != cob or trans != 1:
-                raise DriverConfigError(
-                    f"{what}: the mapping did not verify (wrote {len(entries)} entries "
-                    f"{[hex(v) for v in want]} at COB-ID 0x{cob:X} on SYNC, read back {n} "
-                    f"{[hex(v) for v in got]} at 0x{cob_back:X}, transmission type {trans})")
-
-    def _pdo_write(self, node, comm: int, mapping: int, cob: int, entries, what: str) -> None:
-        from canopen.sdo.exceptions import SdoAbortedError, SdoCommunicationError
-
-        steps = [(comm, 1, "<I", cob | 0x80000000), (comm, 2, "<B", 1), (mapping, 0, "<B", 0)]
-        steps += [(mapping, k, "<I", (i << 16) | (s << 8) | b)
-                  for k, (i, s, b) in enumerate(entries, 1)]
-        steps += [(mapping, 0, "<B", len(entries)), (comm, 1, "<I", cob)]
-        for index, sub, fmt, value in steps:
-            try:
-                node.sdo.download(index, sub, struct.pack(fmt, value))
-            except (SdoCommunicationError, SdoAbortedError) as e:
-                raise DriverConfigError(f"{what}: writing 0x{index:04X}:{sub} = 0x{value:X} "
-                                        f"failed: {e}") from None
+        sdo = self.sdo
+        sdo.write_pdo(node, 0x1400, 0x1600, 0x200 + nid, [(0x6040, 0, 16), (0x6071, 0, 16)], 1)
+        sdo.write_pdo(node, 0x1800, 0x1A00, 0x180 + nid,
+                      [(0x6041, 0, 16), (0x6064, 0, 32), (0x6077, 0, 16)], 1)
+        sdo.write_pdo(node, 0x1801, 0x1A01, 0x280 + nid, [(0x606C, 0, 32)], 1)
 
     def _build_frames(self) -> None:
         import can
@@ -445,7 +364,7 @@ class Canopen402(MotionDriver):
 
     def _enable(self, node, timeout_s: float = 1.0) -> None:
         def sw() -> int:
-            return self._sdo_read(node, 0x6041, 0, "<H")
+            return self.sdo.read(node, 0x6041, 0, "<H")
 
         def step(cw: int, want: str) -> None:
             node.sdo.download(0x6040, 0, struct.pack("<H", cw))
@@ -572,6 +491,11 @@ class Canopen402(MotionDriver):
             # quick stop on every drive from now on (write sends it), then torque off
             self.tripped = flags
         return s
+
+    @property
+    def commissioned(self) -> dict[int, dict[str, int]]:
+        """What configure() wrote and read back, per node: {"0xIIII:S": value}."""
+        return self.sdo.done
 
     # ---- for a person -----------------------------------------------------------------
     def emergencies(self) -> list[str]:

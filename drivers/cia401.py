@@ -13,8 +13,8 @@ from __future__ import annotations
 import time
 
 from drivers.base import GripperDriver, GripperState
-from drivers.canopen402 import Canopen402, no_delay
-from drivers.errors import DeviceNotFound, DriverConfigError, DriverNotAvailable
+from drivers.canopen_sdo import Commissioner, open_network
+from drivers.errors import DriverConfigError, DriverNotAvailable
 
 
 class Cia401Valve(GripperDriver):
@@ -60,48 +60,28 @@ class Cia401Valve(GripperDriver):
         self._t_switch = -1e9
         self._next_refresh = 0.0
 
-    # the SDO helpers of the drive driver serve here too (read-back included)
-    _sdo_read = Canopen402._sdo_read
-    _sdo_write_verified = Canopen402._sdo_write_verified
-    _pdo_write = Canopen402._pdo_write
-
     def on_configure(self) -> None:
         import can
         import canopen
 
-        net = canopen.Network()
-        net.NOTIFIER_CYCLE = 0.1
-        try:
-            net.connect(**self.bus_args)
-        except (can.CanError, OSError, ValueError, ImportError) as e:
-            raise DeviceNotFound(f"cia401: cannot open the CAN bus {self.bus_args}: "
-                                 f"{e}") from None
-        self.network = net
-        no_delay(net.bus)
-        self.commissioned: dict = {}
+        net = self.network = open_network(self.bus_args, "cia401")
+        sdo = self.sdo = Commissioner("cia401")
+        self.commissioned = sdo.done
         try:
             node = canopen.RemoteNode(self.node_id, canopen.import_od(self.eds, self.node_id))
             node.sdo.RESPONSE_TIMEOUT = self.sdo_timeout_s
             net.add_node(node)
             self.node = node
             node.nmt.send_command(0x80)
-            dev = self._sdo_read(node, 0x1000, 0, "<I")
+            dev = sdo.read(node, 0x1000, 0, "<I")
             if dev & 0xFFFF != 401:
                 raise DriverConfigError(f"cia401 node {self.node_id}: device type "
                                         f"0x{dev:08X} is not a CiA 401 I/O module")
-            self._sdo_write_verified(node, 0x1017, 0, "<H", self.heartbeat_ms)
+            sdo.write_verified(node, 0x1017, 0, "<H", self.heartbeat_ms)
             nid = self.node_id
-            for comm, mapping, cob, trans, entry in (
-                    (0x1400, 0x1600, 0x200 + nid, 255, (0x6200, 1, 8)),
-                    (0x1800, 0x1A00, 0x180 + nid, 1, (0x6000, 1, 8))):
-                what = f"cia401 node {nid}: PDO 0x{mapping:04X}"
-                self._pdo_write(node, comm, mapping, cob, [entry], what)
-                self._sdo_write_verified(node, comm, 2, "<B", trans)
-                want = (entry[0] << 16) | (entry[1] << 8) | entry[2]
-                got = self._sdo_read(node, mapping, 1, "<I")
-                if got != want or self._sdo_read(node, mapping, 0, "<B") != 1:
-                    raise DriverConfigError(f"{what}: the mapping did not verify (wrote "
-                                            f"0x{want:08X}, read back 0x{got:08X})")
+            # the valve at once (event-driven), the inputs on each SYNC
+            sdo.write_pdo(node, 0x1400, 0x1600, 0x200 + nid, [(0x6200, 1, 8)], 255)
+            sdo.write_pdo(node, 0x1800, 0x1A00, 0x180 + nid, [(0x6000, 1, 8)], 1)
             net.subscribe(0x180 + nid, self._on_tpdo)
         except BaseException:
             net.disconnect()
