@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import abc
 import enum
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -110,9 +111,10 @@ class JointState:
     """What `MotionDriver.read` returns: one flat record of named fields, SI units."""
 
     t_s: float = 0.0                          # when the state was sampled (loop clock)
-    q: tuple[float, ...] = (0.0, 0.0, 0.0)    # rad, rad, m
-    qd: tuple[float, ...] = (0.0, 0.0, 0.0)   # rad/s, rad/s, m/s
-    tau_nm: tuple[float, ...] = (0.0, 0.0, 0.0)  # measured torque (N·m, N·m, N)
+    # sequences of floats (a driver may hand out a list or a tuple it owns)
+    q: Sequence[float] = (0.0, 0.0, 0.0)      # rad, rad, m
+    qd: Sequence[float] = (0.0, 0.0, 0.0)     # rad/s, rad/s, m/s
+    tau_nm: Sequence[float] = (0.0, 0.0, 0.0)  # measured torque (N·m, N·m, N)
     age_s: float = 0.0                        # how old the newest device data is
     faults: MotionFault = MotionFault.NONE
     late_cycles: int = 0                      # cycles whose device data came late

@@ -43,9 +43,9 @@ class SimMotion(MotionDriver):
         d = w.data
         s = self._state
         s.t_s = w.t
-        s.q = tuple(d.qpos[0:3].tolist())
-        s.qd = tuple(d.qvel[0:3].tolist())
-        s.tau_nm = tuple(d.actuator_force.tolist())   # as applied, after ctrlrange
+        s.q = d.qpos[0:3].tolist()          # lists of floats: no tuple built per tick
+        s.qd = d.qvel[0:3].tolist()
+        s.tau_nm = d.actuator_force.tolist()   # as applied, after ctrlrange
         s.faults = self._faults
         return s
 
@@ -60,6 +60,8 @@ class SimGripper(GripperDriver):
         super().__init__()
         self.cell = cell
         self._state = GripperState(has_feedback=True)
+        self._last: bool | None = None
+        self._world = None
 
     def on_configure(self) -> None:
         if self.cell is None:
@@ -67,7 +69,10 @@ class SimGripper(GripperDriver):
                                     "(created by the runtime, not from a config file)")
 
     def write(self, t: float, close: bool) -> None:
-        self.cell.world.write_gripper(close)
+        w = self.cell.world
+        if close is not self._last or w is not self._world:   # the valve switches on a change
+            self._last, self._world = close, w
+            w.write_gripper(close)
 
     def read(self, t: float) -> GripperState:
         w = self.cell.world

@@ -84,6 +84,16 @@ class ControlOutput:
                 f"V={self.V:.4g}, fault={self.fault})")
 
 
+def _three(v) -> list:
+    """Three floats from an array, a list or a tuple (a driver's state is a list)."""
+    tv = type(v)
+    if tv is list and len(v) == 3:
+        return v
+    if tv is np.ndarray:
+        return v.tolist()
+    return _floats(v, 3)
+
+
 def _floats(v, n: int) -> list:
     vals = v.tolist() if isinstance(v, np.ndarray) else [float(e) for e in v]
     if len(vals) != n:
@@ -138,7 +148,8 @@ class TwoLevelController:
     def carried_wire(self) -> int | None:
         """The wire the gripper holds and moves (manipulation or release), else None."""
         seq = self.seq
-        return seq.held if seq.phase in (Phase.MANIPULATE, Phase.RELEASE) else None
+        ph = seq.phase
+        return seq.held if ph is Phase.MANIPULATE or ph is Phase.RELEASE else None
 
     @property
     def held_wire(self) -> int | None:
@@ -197,8 +208,8 @@ class TwoLevelController:
         if not dt > 0.0:
             dt = self._dt_nominal
         self._t_prev = t
-        q0, q1, q2 = q.tolist() if type(q) is np.ndarray else _floats(q, 3)
-        qd0, qd1, qd2 = qd.tolist() if type(qd) is np.ndarray else _floats(qd, 3)
+        q0, q1, q2 = _three(q)
+        qd0, qd1, qd2 = _three(qd)
         chk = q0 + q1 + q2 + qd0 + qd1 + qd2
         if chk - chk != 0.0 and self._fault is None:  # NaN or ±Inf somewhere
             self._fault = "nonfinite_state"
