@@ -43,8 +43,10 @@ class ConfigError(CellctlError):
 
 
 class _Strict(BaseModel):
-    # A typo in a field name is an error, not a silently ignored setting.
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # A typo in a field name is an error, not a silently ignored setting; NaN and ±Inf
+    # are refused in every float field (a NaN distortion or an infinite frame rate would
+    # pass and break a run later).
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 class CellIdentity(_Strict):
@@ -109,7 +111,7 @@ class CameraPose(_Strict):
 class CameraConfig(_Strict):
     width_px: Annotated[int, Field(gt=0)] = 1280
     height_px: Annotated[int, Field(gt=0)] = 1024
-    fps: PositiveFloat = 60.0
+    fps: Annotated[float, Field(gt=0, le=1000)] = 60.0
     latency_s: NonNegFloat = 0.015
     pixel_format: Literal["BayerBG8", "BayerRG8", "BayerGB8", "BayerGR8", "BGR8", "Mono8"] = (
         "BayerBG8"
@@ -379,15 +381,65 @@ def _line_map(node: yaml.Node, prefix: tuple = ()) -> dict[tuple, int]:
     return lines
 
 
+MAX_YAML_BYTES = 1 << 20      # a config or recipe is a few kB
+MAX_YAML_ALIASES = 20         # nested aliases make an exponential walk ("billion laughs")
+
+
+class _BoundedLoader(yaml.SafeLoader):
+    """SafeLoader that refuses many aliases and repeated keys in a mapping."""
+
+    def __init__(self, stream):
+        super().__init__(stream)
+        self._aliases = 0
+
+    def compose_node(self, parent, index):
+        if self.check_event(yaml.AliasEvent):
+            self._aliases += 1
+            if self._aliases > MAX_YAML_ALIASES:
+                ev = self.peek_event()
+                raise yaml.constructor.ConstructorError(
+                    None, None, f"more than {MAX_YAML_ALIASES} aliases (*name)", ev.start_mark)
+        return super().compose_node(parent, index)
+
+    def construct_mapping(self, node, deep=False):
+        seen = {}
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=deep)
+            if isinstance(key, str | int | float | bool) and key in seen:
+                raise yaml.constructor.ConstructorError(
+                    None, None, f"duplicate key {key!r} (first on line {seen[key]})",
+                    key_node.start_mark)
+            if isinstance(key, str | int | float | bool):
+                seen[key] = key_node.start_mark.line + 1
+        return super().construct_mapping(node, deep)
+
+
 def _read_yaml(path: Path) -> tuple[Any, dict[tuple, int]]:
     src = str(path)
     try:
-        text = path.read_text()
+        raw = path.read_bytes()
     except OSError as e:
         raise ConfigError(src, [("", f"cannot read: {e.strerror or e}")]) from None
+    if len(raw) > MAX_YAML_BYTES:
+        raise ConfigError(src, [("", f"{len(raw)} bytes: larger than a config can be "
+                                     f"({MAX_YAML_BYTES} bytes)")])
+    if b"\x00" in raw:
+        raise ConfigError(src, [("", "a binary file, not YAML text")])
     try:
-        node = yaml.compose(text, Loader=yaml.SafeLoader)
-        data = yaml.safe_load(text)
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise ConfigError(src, [("", f"not UTF-8 text (byte {e.start})")]) from None
+    try:
+        loader = _BoundedLoader(text)
+        try:
+            node = loader.get_single_node()
+        finally:
+            loader.dispose()
+        loader = _BoundedLoader(text)
+        try:
+            data = loader.get_single_data()
+        finally:
+            loader.dispose()
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None)
         where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else ""
