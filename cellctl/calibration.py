@@ -73,8 +73,22 @@ def calibrate_handeye(cfg: CellConfig, q: np.ndarray, uv: np.ndarray) -> dict:
                                f"{q.shape} and {uv.shape}")
     if len(q) < 6:
         raise CalibrationError(f"{len(q)} samples; at least 6 are needed (20 recommended)")
+    if not (np.isfinite(q).all() and np.isfinite(uv).all()):
+        raise CalibrationError("a sample has NaN or an infinite value")
+    distinct = len(np.unique(np.round(np.hstack([q, uv]), 6), axis=0))
+    if distinct < 6:
+        raise CalibrationError(f"only {distinct} distinct samples of {len(q)}; move the arm "
+                               "to at least 6 different poses")
     arm = ScaraArm.from_config(cfg.robot)
     pts = np.array([arm.fk(qi) for qi in q])
+    spread_uv = uv.max(axis=0) - uv.min(axis=0)
+    if min(spread_uv) < 0.2 * min(cfg.camera.width_px, cfg.camera.height_px):
+        raise CalibrationError(f"the tool point spans only {spread_uv[0]:.0f} x "
+                               f"{spread_uv[1]:.0f} px of the image; spread the poses over "
+                               "at least a fifth of it in both directions")
+    if np.ptp(pts[:, 2]) < 0.005:
+        raise CalibrationError(f"Z varies by {1e3 * np.ptp(pts[:, 2]):.1f} mm only; vary it "
+                               "by at least 5 mm between samples")
     cam = PinholeCamera.from_config(cfg.camera)
     ok, rvec, tvec = cv2.solvePnP(pts, uv, cam.K, None, flags=cv2.SOLVEPNP_ITERATIVE)
     if not ok:
@@ -84,6 +98,15 @@ def calibrate_handeye(cfg: CellConfig, q: np.ndarray, uv: np.ndarray) -> dict:
     position = (-R_wc @ tvec).ravel()
     proj, _ = cv2.projectPoints(pts, rvec, tvec, cam.K, None)
     err = np.linalg.norm(proj.reshape(-1, 2) - uv, axis=1)
+    rms = float(np.sqrt(np.mean(err ** 2)))
+    z_table = float(np.mean(pts[:, 2]))
+    if position[2] <= z_table:
+        raise CalibrationError(f"the fitted camera lies at z = {position[2]:.3f} m, not above "
+                               f"the work plane (z = {z_table:.3f} m): the samples do not "
+                               "determine the pose")
+    if rms > 5.0:
+        raise CalibrationError(f"reprojection RMS {rms:.1f} px (more than 5 px): the samples "
+                               "or the intrinsics do not fit")
     return {"pose": {"position_m": [float(v) for v in position],
                      "rpy_rad": [float(v) for v in rpy_from_matrix(R_wc)]},
             "reprojection_rms_px": float(np.sqrt(np.mean(err ** 2))),

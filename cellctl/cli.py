@@ -23,7 +23,49 @@ def _cmd_config_check(args) -> int:
     return 0
 
 
+def _count(lo: int, hi: int):
+    """An argparse type: a whole number in [lo, hi], named in the error."""
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+        if not lo <= v <= hi:
+            raise argparse.ArgumentTypeError(f"{v} is outside {lo}..{hi}")
+        return v
+    return parse
+
+
+def _positive_mm(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of mm") from None
+    if not (v > 0 and v < 1000):
+        raise argparse.ArgumentTypeError(f"{v:g} mm: a square is more than 0 and under 1 m")
+    return v
+
+
+def _seconds(lo: float, hi: float):
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a number of seconds") from None
+        if not lo <= v <= hi:
+            raise argparse.ArgumentTypeError(f"{v:g} s is outside {lo:g}..{hi:g} s")
+        return v
+    return parse
+
+
 def _cmd_bench(args) -> int:
+    import os
+
+    if args.what == "cycle" and args.jobs > (os.cpu_count() or 1) and not args.force_jobs:
+        print(f"cellctl bench cycle: --jobs {args.jobs} is more than the {os.cpu_count()} "
+              "CPUs (the figures would measure the machine's overload); --force-jobs to "
+              "insist", file=sys.stderr)
+        return 2
     cfg = load_config(args.config)
     if args.what == "controller":
         from cellctl.bench import controller as b
@@ -115,24 +157,37 @@ def build_parser() -> argparse.ArgumentParser:
     c = sub.add_parser("config", help="configuration tools")
     csub = c.add_subparsers(dest="config_cmd", required=True)
     chk = csub.add_parser("check", help="validate a config file; exit 1 naming every problem")
-    chk.add_argument("path")
+    chk.add_argument("path", help="the config file (its recipe is checked too)")
     chk.set_defaults(func=_cmd_config_check)
 
     b = sub.add_parser("bench", help="benchmarks (print figures, never pass/fail)")
-    b.add_argument("what", choices=["controller", "vision", "loop", "cycle"])
-    b.add_argument("--config", default=str(DEFAULT_CONFIG))
-    b.add_argument("--json", action="store_true")
-    b.add_argument("--steps", type=int, default=100_000, help="controller: steps per recipe")
-    b.add_argument("--seeds", type=int, default=200, help="cycle: cables (seeds) to run")
-    b.add_argument("--first-seed", type=int, default=0, help="cycle: the first seed")
-    b.add_argument("--recipe", default=None, help="cycle: recipe (default: the config's)")
-    b.add_argument("--scenario", default="random", choices=["exp1", "exp2", "exp3", "random"])
-    b.add_argument("--jobs", type=int, default=1, help="cycle: worker processes")
-    b.add_argument("--vision", default="truth", choices=["truth", "pipeline"],
-                   help="cycle: the simulator's tips, or rendered frames through the detector")
-    b.add_argument("--cables", type=int, default=10, help="vision: cables (x 6 lightings)")
-    b.add_argument("--duration", type=float, default=10.0,
-                   help="loop: seconds for the Python loop, and as many for the C loop")
+    bsub = b.add_subparsers(dest="what", required=True, metavar="{controller,vision,loop,cycle}")
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--config", default=str(DEFAULT_CONFIG), help="cell config")
+    common.add_argument("--json", action="store_true", help="one JSON object")
+    bc = bsub.add_parser("controller", parents=[common],
+                         help="time per TwoLevelController.step() with 4 and 8 wires")
+    bc.add_argument("--steps", type=_count(1000, 10_000_000), default=100_000,
+                    help="steps per recipe (1000..10^7)")
+    bv = bsub.add_parser("vision", parents=[common], help="the detector on rendered frames")
+    bv.add_argument("--cables", type=_count(1, 1000), default=10,
+                    help="cables, each in six lightings (1..1000)")
+    bl = bsub.add_parser("loop", parents=[common],
+                         help="the 1 kHz loop under the simulated service, and a C loop")
+    bl.add_argument("--duration", type=_seconds(1.0, 3600.0), default=10.0,
+                    help="seconds for the Python loop, and as many for the C loop (1..3600)")
+    by = bsub.add_parser("cycle", parents=[common], help="the closed loop over many seeds")
+    by.add_argument("--seeds", type=_count(1, 1_000_000), default=200,
+                    help="cables (seeds) to run")
+    by.add_argument("--first-seed", type=int, default=0, help="the first seed")
+    by.add_argument("--recipe", default=None, help="recipe (default: the config's)")
+    by.add_argument("--scenario", default="random", choices=["exp1", "exp2", "exp3", "random"],
+                    help="the scenario of every seed")
+    by.add_argument("--jobs", type=_count(1, 256), default=1,
+                    help="worker processes (at most the CPUs unless --force-jobs)")
+    by.add_argument("--force-jobs", action="store_true", help="allow more jobs than CPUs")
+    by.add_argument("--vision", default="truth", choices=["truth", "pipeline"],
+                    help="the simulator's tips, or rendered frames through the detector")
     b.set_defaults(func=_cmd_bench)
 
     v = sub.add_parser("vision", help="wire-tip detection in image files, colour teach-in")
@@ -160,7 +215,8 @@ def build_parser() -> argparse.ArgumentParser:
     ci = csub2.add_parser("intrinsics", help="from checkerboard images (OpenCV)")
     ci.add_argument("images", nargs="+", metavar="IMAGE")
     ci.add_argument("--board", default="9x6", help="inner corners, COLSxROWS")
-    ci.add_argument("--square-mm", type=float, required=True)
+    ci.add_argument("--square-mm", type=_positive_mm, required=True,
+                    help="the board's square size in mm (> 0)")
     ci.add_argument("-o", "--output", required=True)
     ci.set_defaults(func=_cmd_calibrate)
     ch = csub2.add_parser("handeye", help="camera pose from gripper poses and image points")
@@ -183,9 +239,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("sim", help="one closed-loop run of the simulated cell")
     s.add_argument("scenario", choices=["exp1", "exp2", "exp3", "random"])
-    s.add_argument("--config", default=str(DEFAULT_CONFIG))
-    s.add_argument("--recipe", default=None)
-    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--config", default=str(DEFAULT_CONFIG), help="cell config")
+    s.add_argument("--recipe", default=None, help="recipe (default: the config's)")
+    s.add_argument("--seed", type=int, default=0, help="the cable's seed (layout, disturbances)")
     s.add_argument("--vision", choices=["pipeline", "truth"], default=None,
                    help="truth: the simulator's tips at the camera's rate; pipeline: rendered "
                    "frames through the detector (default truth; --hil always pipeline)")
@@ -194,9 +250,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="over hardware-in-the-loop: the simulated cell served as CANopen "
                    "devices and a camera by a child process, run through the service's "
                    "device drivers (config/hil.yaml unless --config)")
-    s.add_argument("--json", action="store_true")
-    s.add_argument("--plot", metavar="PNG")
-    s.add_argument("--record", metavar="FILE")
+    s.add_argument("--json", action="store_true", help="print one JSON object (docs/design.md 3.2)")
+    s.add_argument("--plot", metavar="PNG", help="plot the errors (the paper's Figs. 4/6) to PNG")
+    s.add_argument("--record", metavar="FILE", help="write the run's trace as .npz")
     s.set_defaults(func=_cmd_sim)
     return p
 

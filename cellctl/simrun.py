@@ -230,6 +230,11 @@ def main(args) -> int:
     if getattr(args, "hil", False):
         return _main_hil(args)
     cfg = load_config(args.config)
+    for opt, path in (("--plot", args.plot), ("--record", args.record)):
+        problem = _unwritable(path)
+        if problem:
+            print(f"cellctl sim: {opt} {path}: {problem}", file=sys.stderr)
+            return 2
     try:
         res = run(cfg, args.scenario, args.recipe, args.seed, args.vision, args.realtime,
                   trace=bool(args.plot or args.record))
@@ -237,17 +242,24 @@ def main(args) -> int:
         print(f"cellctl sim: {e}", file=sys.stderr)
         return 2
     s = res.summary
+    failed_outputs = []
     if args.plot:
         from cellctl.plots import plot_errors
 
-        plot_errors(res, args.plot)
+        try:
+            plot_errors(res, args.plot)
+        except (OSError, ValueError) as e:
+            failed_outputs.append(f"--plot {args.plot}: {e}")
     if args.record:
         tr = res.trace
-        np.savez_compressed(args.record, t=np.array(tr.t), tips_px=np.array(tr.tips_px),
-                            tool_px=np.array(tr.tool_px), x_o=np.array(tr.x_o),
-                            tau=np.array(tr.tau), phase=np.array(tr.phase),
-                            grooves_px=res.grooves_px, colors=np.array(res.colors),
-                            summary=json.dumps(s))
+        try:
+            np.savez_compressed(args.record, t=np.array(tr.t), tips_px=np.array(tr.tips_px),
+                                tool_px=np.array(tr.tool_px), x_o=np.array(tr.x_o),
+                                tau=np.array(tr.tau), phase=np.array(tr.phase),
+                                grooves_px=res.grooves_px, colors=np.array(res.colors),
+                                summary=json.dumps(s))
+        except OSError as e:
+            failed_outputs.append(f"--record {args.record}: {e}")
     if args.json:
         print(json.dumps(s))
     else:
@@ -262,7 +274,27 @@ def main(args) -> int:
             print(f"  {e['t']:7.3f}  {e['kind']:<10} {e['wire'] or ''}")
         if s["fault"]:
             print(f"  fault: {s['fault']}")
-    return 0 if s["success"] else 1
+    for f in failed_outputs:
+        print(f"cellctl sim: not written: {f}", file=sys.stderr)
+    return 0 if s["success"] and not failed_outputs else 1
+
+
+def _unwritable(path: str | None) -> str | None:
+    """Why an output file cannot be written there, checked before the run starts."""
+    import os
+    from pathlib import Path
+
+    if not path:
+        return None
+    p = Path(path)
+    if p.is_dir():
+        return "is a folder"
+    parent = p.parent if str(p.parent) else Path(".")
+    if not parent.is_dir():
+        return f"no folder {parent}"
+    if not os.access(parent, os.W_OK):
+        return f"folder {parent} is not writable"
+    return None
 
 
 __all__ = ["RunResult", "main", "run"]

@@ -17,8 +17,10 @@ from cellctl.vision.lens import LensModel
 from cellctl.vision.pipeline import WireDetector
 
 
-def read_image(path: str, bayer: str | None) -> np.ndarray:
-    """An 8-bit BGR PNG/JPEG, or with `bayer` a single-channel raw Bayer PNG."""
+def read_image(path: str, bayer: str | None, expect: tuple[int, int] | None = None
+               ) -> np.ndarray:
+    """An 8-bit BGR PNG/JPEG, or with `bayer` a single-channel raw Bayer PNG; with
+    `expect` (width, height) it must be the camera's full frame."""
     if not Path(path).is_file():
         raise ImageFormatError(f"{path}: no such file")
     img = cv2.imread(path, cv2.IMREAD_UNCHANGED)
@@ -35,6 +37,16 @@ def read_image(path: str, bayer: str | None) -> np.ndarray:
                                    f"frame say its pattern with --bayer BG|RG|GB|GR")
         if img.shape[2] == 4:
             img = cv2.cvtColor(img, cv2.COLOR_BGRA2BGR)
+        elif img.shape[2] != 3:
+            raise ImageFormatError(f"{path}: {img.shape[2]} channels; expected BGR (3)")
+    h, w = img.shape[:2]
+    if bayer and (h % 2 or w % 2):
+        raise ImageFormatError(f"{path}: {w}x{h}: a Bayer frame has an even width and "
+                               "height (whole 2x2 cells)")
+    if expect is not None and (w, h) != tuple(expect):
+        raise ImageFormatError(f"{path}: {w}x{h} px, but the camera gives {expect[0]}x"
+                               f"{expect[1]} (camera.width_px, camera.height_px): the groove "
+                               "map and the calibration are in its pixels")
     return img
 
 
@@ -64,14 +76,19 @@ def cmd_detect(args) -> int:
         print(f"cellctl vision detect: {e}", file=sys.stderr)
         return 1
     failed = 0
+    frame = (cfg.camera.width_px, cfg.camera.height_px)
     for path in args.images:
         try:
-            img = read_image(path, args.bayer)
+            img = read_image(path, args.bayer, frame)
             t0 = time.perf_counter()
             tips = det.detect(img)
             ms = (time.perf_counter() - t0) * 1e3
         except ImageFormatError as e:
             print(f"cellctl vision detect: {e}", file=sys.stderr)
+            failed += 1
+            continue
+        except (ValueError, cv2.error) as e:      # the others are still processed
+            print(f"cellctl vision detect: {path}: cannot be processed: {e}", file=sys.stderr)
             failed += 1
             continue
         if args.json:

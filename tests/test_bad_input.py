@@ -1,6 +1,8 @@
-"""Config files a person edits by hand: what used to hang, or pass and break a run
-later, is now refused at load with the file, line and field named."""
+"""Bad input, as a new user gives it: configs, images, calibration samples and command
+line arguments. What used to hang, crash, or pass and break a run later is refused,
+with the file, line, field or option named."""
 
+import json
 import subprocess
 import sys
 import time
@@ -62,3 +64,52 @@ def test_config_check_names_the_problem_and_exits_1(tmp_path, base):
     r = subprocess.run([sys.executable, "-m", "cellctl.cli", "config", "check", str(p)],
                        capture_output=True, text=True, timeout=30)
     assert r.returncode == 1 and "camera.fps" in r.stderr and "Traceback" not in r.stderr
+
+
+def cellctl(*args, cwd=None, timeout=30):
+    return subprocess.run([sys.executable, "-m", "cellctl.cli", *args], capture_output=True,
+                          text=True, cwd=cwd, timeout=timeout)
+
+
+@pytest.mark.parametrize("args, says", [
+    (["bench", "controller", "--recipe", "nope"], "--recipe"),
+    (["bench", "cycle", "--seeds", "0"], "--seeds: 0 is outside"),
+    (["bench", "cycle", "--jobs", "999"], "--jobs"),
+    (["bench", "loop", "--duration", "-3"], "--duration"),
+    (["calibrate", "intrinsics", "a.png", "--square-mm", "0", "-o", "x.yaml"], "--square-mm"),
+    (["sim", "exp1", "--plot", "/nonexistent/x.png"], "--plot /nonexistent/x.png: no folder"),
+    (["sim", "exp1", "--record", "/"], "--record /: is a folder"),
+])
+def test_command_line_errors_name_the_option_and_exit_2(args, says):
+    t0 = time.monotonic()
+    r = cellctl(*args)
+    assert r.returncode == 2, (r.returncode, r.stderr)
+    assert says in r.stderr and "Traceback" not in r.stderr
+    assert time.monotonic() - t0 < 10
+
+
+def test_images_too_small_or_odd_are_named_and_the_others_still_processed(cfg, tmp_path):
+    import cv2
+    from scenes import scene
+
+    _, _, _, f = scene(cfg, 3)
+    good = tmp_path / "good.png"
+    cv2.imwrite(str(good), f.image)
+    tiny = tmp_path / "tiny.png"
+    cv2.imwrite(str(tiny), f.image[:1, :1])
+    odd = tmp_path / "odd.png"
+    cv2.imwrite(str(odd), f.image[:1023, :1279])
+    r = cellctl("vision", "detect", "--json", "--bayer", "BG", str(tiny), str(good), str(odd))
+    assert r.returncode == 1
+    assert "tiny.png: 1x1" in r.stderr and "odd.png: 1279x1023" in r.stderr
+    assert "Traceback" not in r.stderr
+    objs = [json.loads(line) for line in r.stdout.splitlines()]
+    assert [o["image"] for o in objs] == [str(good)]
+
+
+def test_degenerate_handeye_samples_are_refused(tmp_path):
+    p = tmp_path / "samples.csv"
+    p.write_text("\n".join(["-0.6,1.3,0.001,640,512"] * 10) + "\n")
+    r = cellctl("calibrate", "handeye", str(p), "-o", str(tmp_path / "cal.yaml"))
+    assert r.returncode == 1 and "distinct samples" in r.stderr
+    assert not (tmp_path / "cal.yaml").exists()
