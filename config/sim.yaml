@@ -1,4 +1,4 @@
-# cellctl embedded default: the in-process simulated cell (DESIGN.md 3.1).
+# cellctl embedded default: the in-process simulated cell (docs/design.md 3.1).
 # SI units inside the robot model, pixels in image space. `cellctl config check` validates it.
 schema_version: 1
 cell:
