@@ -35,6 +35,14 @@ def calibrate_intrinsics(images: list[np.ndarray], board: tuple[int, int],
     obj[:, :2] = np.mgrid[0:cols, 0:rows].T.reshape(-1, 2) * square_m
     obj_pts, img_pts, size, used = [], [], None, []
     crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 50, 1e-4)
+    if not (square_m > 0):
+        raise CalibrationError(f"square size {square_m} m: must be positive")
+    if cols < 3 or rows < 3:
+        raise CalibrationError(f"a {cols}x{rows} board: at least 3x3 inner corners")
+    sizes = {img.shape[:2] for img in images}
+    if len(sizes) > 1:
+        raise CalibrationError(f"the images have different sizes {sorted(sizes)}: one camera, "
+                               "one resolution")
     for k, img in enumerate(images):
         grey = img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
         size = grey.shape[::-1]
@@ -48,7 +56,17 @@ def calibrate_intrinsics(images: list[np.ndarray], board: tuple[int, int],
     if len(obj_pts) < 3:
         raise CalibrationError(f"the {cols}x{rows} checkerboard was found in {len(obj_pts)} "
                                f"of {len(images)} images; at least 3 are needed")
+    centres = np.array([c.reshape(-1, 2).mean(axis=0) for c in img_pts])
+    if len(np.unique(np.round(centres, 0), axis=0)) < 3:
+        raise CalibrationError("the board is in the same place in every view: move or tilt "
+                               "it between the images (at least 3 different views)")
     rms, K, dist, _, _ = cv2.calibrateCamera(obj_pts, img_pts, size, None, None)
+    if not np.isfinite(K).all() or rms > 2.0:
+        raise CalibrationError(f"reprojection RMS {rms:.2f} px (more than 2 px): the views do "
+                               "not determine the intrinsics; take sharper, more varied ones")
+    if not (0 < K[0, 2] < size[0] and 0 < K[1, 2] < size[1]):
+        raise CalibrationError(f"the principal point ({K[0, 2]:.0f}, {K[1, 2]:.0f}) lies "
+                               "outside the image: a degenerate fit")
     return {"intrinsics": {"fx_px": float(K[0, 0]), "fy_px": float(K[1, 1]),
                            "cx_px": float(K[0, 2]), "cy_px": float(K[1, 2])},
             "distortion": [float(v) for v in dist.ravel()[:5]],

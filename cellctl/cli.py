@@ -18,9 +18,45 @@ def _cmd_config_check(args) -> int:
         print(f"{args.path}: {len(e.problems)} problem(s)", file=sys.stderr)
         return 1
     recipe = cfg.load_recipe()
+    problems = _file_and_driver_problems(cfg, recipe)
+    for p in problems:
+        print(f"{args.path}: {p}", file=sys.stderr)
+    if problems:
+        print(f"{args.path}: {len(problems)} problem(s)", file=sys.stderr)
+        return 1
     print(f"{args.path}: ok (cell {cfg.cell.line}/{cfg.cell.name}, recipe {recipe.name}: "
           f"{', '.join(recipe.colors)})")
     return 0
+
+
+def _file_and_driver_problems(cfg, recipe) -> list[str]:
+    """What `load_config` does not open: the colour file, and each chosen driver built
+    from its options (constructors check options and files; nothing is connected)."""
+    from pathlib import Path
+
+    from cellctl.errors import CellctlError
+
+    out = []
+    if cfg.vision.colors_file:
+        from cellctl.vision.colors import ColorTable
+
+        path = Path(cfg.source_dir) / cfg.vision.colors_file
+        try:
+            ColorTable.load(str(path), recipe)
+        except (CellctlError, OSError, ValueError) as e:
+            out.append(f"vision.colors_file: {e}")
+    if not cfg.drivers.simulated:
+        from cellctl.runtime.control_process import make_driver
+
+        for kind in ("motion", "gripper", "camera"):
+            choice = getattr(cfg.drivers, kind)
+            try:
+                make_driver(kind, choice, cfg.source_dir)
+            except CellctlError as e:
+                out.append(f"drivers.{kind} ({choice.name}): {e}")
+            except TypeError as e:
+                out.append(f"drivers.{kind} ({choice.name}): {e}")
+    return out
 
 
 def _count(lo: int, hi: int):
@@ -193,36 +229,45 @@ def build_parser() -> argparse.ArgumentParser:
     v = sub.add_parser("vision", help="wire-tip detection in image files, colour teach-in")
     vsub = v.add_subparsers(dest="vision_cmd", required=True)
     d = vsub.add_parser("detect", help="wire tips in image files (docs/design.md 3.3)")
-    d.add_argument("images", nargs="+", metavar="IMAGE")
-    d.add_argument("--config", default=str(DEFAULT_CONFIG))
-    d.add_argument("--recipe", default=None)
+    d.add_argument("images", nargs="+", metavar="IMAGE",
+                   help="8-bit BGR PNG/JPEG files, or raw Bayer PNGs with --bayer")
+    d.add_argument("--config", default=str(DEFAULT_CONFIG), help="cell config")
+    d.add_argument("--recipe", default=None, help="recipe (default: the config's)")
     d.add_argument("--colors", default=None, help="taught colours (cellctl vision teach)")
     d.add_argument("--bayer", choices=["BG", "RG", "GB", "GR"], default=None,
                    help="the images are single-channel raw Bayer (GenICam pattern name)")
-    d.add_argument("--json", action="store_true")
+    d.add_argument("--json", action="store_true",
+                   help="one JSON object per image (docs/design.md 3.3)")
     d.set_defaults(func=lambda a: _vision("cmd_detect", a))
     t = vsub.add_parser("teach", help="teach wire colours from points an operator clicked")
-    t.add_argument("image", metavar="IMAGE")
-    t.add_argument("--recipe", required=True)
-    t.add_argument("--at", action="append", required=True, metavar="COLOR=X,Y")
-    t.add_argument("-o", "--output", required=True, metavar="FILE")
-    t.add_argument("--config", default=str(DEFAULT_CONFIG))
-    t.add_argument("--bayer", choices=["BG", "RG", "GB", "GR"], default=None)
+    t.add_argument("image", metavar="IMAGE", help="one frame of the batch's cable")
+    t.add_argument("--recipe", required=True, help="the recipe whose colours are taught")
+    t.add_argument("--at", action="append", required=True, metavar="COLOR=X,Y",
+                   help="a point on that colour's insulation, in pixels (repeat per colour)")
+    t.add_argument("-o", "--output", required=True, metavar="FILE",
+                   help="the colour file to write (vision.colors_file)")
+    t.add_argument("--config", default=str(DEFAULT_CONFIG), help="cell config")
+    t.add_argument("--bayer", choices=["BG", "RG", "GB", "GR"], default=None,
+                   help="the image is single-channel raw Bayer (GenICam pattern name)")
     t.set_defaults(func=lambda a: _vision("cmd_teach", a))
 
     cal = sub.add_parser("calibrate", help="camera intrinsics and camera-robot pose")
     csub2 = cal.add_subparsers(dest="calibrate_cmd", required=True)
     ci = csub2.add_parser("intrinsics", help="from checkerboard images (OpenCV)")
-    ci.add_argument("images", nargs="+", metavar="IMAGE")
+    ci.add_argument("images", nargs="+", metavar="IMAGE",
+                    help="checkerboard views (at least 3 with the board found)")
     ci.add_argument("--board", default="9x6", help="inner corners, COLSxROWS")
     ci.add_argument("--square-mm", type=_positive_mm, required=True,
                     help="the board's square size in mm (> 0)")
-    ci.add_argument("-o", "--output", required=True)
+    ci.add_argument("-o", "--output", required=True,
+                    help="the calibration file to write (camera.calibration_file)")
     ci.set_defaults(func=_cmd_calibrate)
     ch = csub2.add_parser("handeye", help="camera pose from gripper poses and image points")
     ch.add_argument("samples", help="CSV: q0_rad,q1_rad,q2_m,u_px,v_px per sample")
-    ch.add_argument("--config", default=str(DEFAULT_CONFIG))
-    ch.add_argument("-o", "--output", required=True)
+    ch.add_argument("--config", default=str(DEFAULT_CONFIG),
+                    help="cell config (the robot model and the camera intrinsics)")
+    ch.add_argument("-o", "--output", required=True,
+                    help="the calibration file to write (camera.calibration_file)")
     ch.set_defaults(func=_cmd_calibrate)
 
     r = sub.add_parser("run", help="the long-running cell service (control and vision "
@@ -238,7 +283,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.set_defaults(func=_cmd_run)
 
     s = sub.add_parser("sim", help="one closed-loop run of the simulated cell")
-    s.add_argument("scenario", choices=["exp1", "exp2", "exp3", "random"])
+    s.add_argument("scenario", choices=["exp1", "exp2", "exp3", "random"],
+                   help="exp1-3: the paper's experiments; random: a cable from the seed")
     s.add_argument("--config", default=str(DEFAULT_CONFIG), help="cell config")
     s.add_argument("--recipe", default=None, help="recipe (default: the config's)")
     s.add_argument("--seed", type=int, default=0, help="the cable's seed (layout, disturbances)")

@@ -76,7 +76,7 @@ class RobotConfig(_Strict):
     link2: LinkParams
     z_mass_kg: PositiveFloat  # quill + gripper, carried at the end of link 2 and lifted by Z
     z_inertia_kgm2: NonNegFloat = 0.0
-    z_range_m: Vec2 = [0.0, 0.05]
+    z_range_m: Vec2 = [0.0, 0.05]   # [min, max] of the quill's travel
     gravity_m_s2: float = 9.81
     tau_max: PosVec3  # N·m, N·m, N
     elbow: Literal["left", "right"] = "right"  # IK branch used to place the arm
@@ -91,6 +91,9 @@ class RobotConfig(_Strict):
         for j, (lo, hi) in enumerate(self.joint_limits):
             if not lo < hi:
                 raise ValueError(f"joint_limits[{j}]: min {lo} must be below max {hi}")
+        lo, hi = self.z_range_m
+        if not lo < hi:
+            raise ValueError(f"z_range_m: min {lo} must be below max {hi}")
         return self
 
 
@@ -109,10 +112,10 @@ class CameraPose(_Strict):
 
 
 class CameraConfig(_Strict):
-    width_px: Annotated[int, Field(gt=0)] = 1280
-    height_px: Annotated[int, Field(gt=0)] = 1024
+    width_px: Annotated[int, Field(ge=64, le=8192)] = 1280     # a real sensor's range
+    height_px: Annotated[int, Field(ge=64, le=8192)] = 1024
     fps: Annotated[float, Field(gt=0, le=1000)] = 60.0
-    latency_s: NonNegFloat = 0.015
+    latency_s: Annotated[float, Field(ge=0, le=1.0)] = 0.015
     pixel_format: Literal["BayerBG8", "BayerRG8", "BayerGB8", "BayerGR8", "BGR8", "Mono8"] = (
         "BayerBG8"
     )
@@ -520,8 +523,104 @@ def load_config(path: str | os.PathLike | None = None,
     if not rp.is_file():
         raise ConfigError(str(p), [(f"line {lines.get(('recipe',), '?')}: recipe",
                                     f"no recipe file {rp}")])
-    load_recipe(rp)
+    recipe = load_recipe(rp)
+    problems = _cell_geometry_problems(cfg, lines)
+    problems += [(where, msg) for where, msg in _recipe_geometry_problems(cfg, recipe)]
+    if problems:
+        raise ConfigError(str(p), problems)
     return cfg
+
+
+def _at(lines: dict, *path) -> str:
+    line = lines.get(tuple(path))
+    dotted = ".".join(str(k) for k in path)
+    return f"line {line}: {dotted}" if line else dotted
+
+
+def _cell_geometry_problems(cfg: CellConfig, lines: dict) -> list[tuple[str, str]]:
+    """Cross-field checks of the cell: the camera above the table, looking down; home
+    inside the image and within the arm's reach."""
+    from cellctl.model.camera import PinholeCamera, rpy_matrix
+
+    out = []
+    cam = cfg.camera
+    z_cam = cam.pose.position_m[2]
+    if z_cam <= cfg.controller.z_work_m + 0.01:
+        out.append((_at(lines, "camera", "pose", "position_m"),
+                    f"the camera is at z = {z_cam} m, not above the work plane "
+                    f"(z = {cfg.controller.z_work_m} m)"))
+        return out
+    axis_z = float(rpy_matrix(*cam.pose.rpy_rad)[2, 2])
+    if axis_z > -0.5:
+        out.append((_at(lines, "camera", "pose", "rpy_rad"),
+                    "the camera does not look down at the table (its optical axis points "
+                    f"{'up' if axis_z > 0 else 'sideways'})"))
+        return out
+    hx, hy = cfg.controller.home_px
+    if not (0 <= hx < cam.width_px and 0 <= hy < cam.height_px):
+        out.append((_at(lines, "controller", "home_px"),
+                    f"({hx}, {hy}) lies outside the {cam.width_px}x{cam.height_px} image"))
+    else:
+        try:
+            p = PinholeCamera.from_config(cam).backproject(hx, hy, cfg.controller.z_work_m)
+            reach = _reach_problem(cfg, p)
+        except ValueError as e:
+            reach = f"({hx}, {hy}) does not see the work plane: {e}"
+        if reach:
+            out.append((_at(lines, "controller", "home_px"), reach))
+    return out
+
+
+def _camera_sees_table(cfg: CellConfig) -> bool:
+    from cellctl.model.camera import rpy_matrix
+
+    cam = cfg.camera
+    return (cam.pose.position_m[2] > cfg.controller.z_work_m + 0.01
+            and float(rpy_matrix(*cam.pose.rpy_rad)[2, 2]) <= -0.5)
+
+
+def _reach_problem(cfg: CellConfig, p) -> str | None:
+    r = cfg.robot
+    bx, by = r.base_xy_m
+    d = float(((p[0] - bx) ** 2 + (p[1] - by) ** 2) ** 0.5)
+    l1, l2 = r.link1.length_m, r.link2.length_m
+    if not abs(l1 - l2) + 1e-6 <= d <= l1 + l2 - 1e-6:
+        return (f"seen at ({p[0]:.3f}, {p[1]:.3f}) m on the work plane, {d:.3f} m from the "
+                f"arm's base: outside its reach ({abs(l1 - l2):.3f}..{l1 + l2:.3f} m)")
+    return None
+
+
+def _recipe_geometry_problems(cfg: CellConfig, recipe: Recipe) -> list[tuple[str, str]]:
+    """Grooves inside the image, within the arm's reach, and apart from each other."""
+    from cellctl.model.camera import PinholeCamera
+
+    cam = cfg.camera
+    out = []
+    if not _camera_sees_table(cfg):
+        return out            # said by _cell_geometry_problems; no pixel maps to the table
+    pin = PinholeCamera.from_config(cam)
+    apart = 2.0 * cfg.controller.grip.seat_tol_px
+    gs = [w.groove_px for w in recipe.wires]
+    for i, (u, v) in enumerate(gs):
+        where = f"recipe {recipe.name}: wires.{i}.groove_px ({recipe.wires[i].color})"
+        if not (0 <= u < cam.width_px and 0 <= v < cam.height_px):
+            out.append((where, f"({u}, {v}) lies outside the {cam.width_px}x{cam.height_px} "
+                               "image"))
+            continue
+        try:
+            reach = _reach_problem(cfg, pin.backproject(u, v, cfg.controller.z_work_m))
+        except ValueError as e:
+            reach = f"({u}, {v}) does not see the work plane: {e}"
+        if reach:
+            out.append((where, reach))
+        for j in range(i):
+            du, dv = u - gs[j][0], v - gs[j][1]
+            if (du * du + dv * dv) ** 0.5 < apart:
+                out.append((where, f"{((du * du + dv * dv) ** 0.5):.1f} px from "
+                                   f"{recipe.wires[j].color}'s groove: grooves must be at "
+                                   f"least 2 x controller.grip.seat_tol_px ({apart:g} px) "
+                                   "apart"))
+    return out
 
 
 def _merge_calibration(data: dict, config_path: Path) -> None:

@@ -12,6 +12,7 @@ retention force: beyond them the wire slips out of the gripper or escapes the gr
 
 from __future__ import annotations
 
+import logging
 import math
 from dataclasses import dataclass
 
@@ -28,6 +29,15 @@ from sim_backend.layout import CellLayout
 from sim_backend.mjcf import build_mjcf, initial_wire_qpos, true_arm_params
 
 EQUALITY = mujoco.mjtConstraint.mjCNSTR_EQUALITY
+_log = logging.getLogger("cellctl.sim")
+
+
+def _mujoco_warning(message: str) -> None:
+    """MuJoCo's warnings into the log, not into MUJOCO_LOG.TXT in the working folder."""
+    _log.warning("MuJoCo: %s", message)
+
+
+mujoco.set_mju_user_warning(_mujoco_warning)
 
 
 @dataclass(frozen=True)

@@ -113,3 +113,119 @@ def test_degenerate_handeye_samples_are_refused(tmp_path):
     r = cellctl("calibrate", "handeye", str(p), "-o", str(tmp_path / "cal.yaml"))
     assert r.returncode == 1 and "distinct samples" in r.stderr
     assert not (tmp_path / "cal.yaml").exists()
+
+
+def _cfg_with(tmp_path, root, base, *edits, recipe=None):
+    text = base.replace("recipes_dir: recipes", f"recipes_dir: {tmp_path}")
+    for old, new in edits:
+        assert old in text, old
+        text = text.replace(old, new)
+    usb4 = (root / "config" / "recipes" / "usb4.yaml").read_text()
+    (tmp_path / "usb4.yaml").write_text(recipe(usb4) if recipe else usb4)
+    return write(tmp_path, text)
+
+
+@pytest.mark.parametrize("edits, recipe, says", [
+    ([("position_m: [0.35, 0.0, 0.33]", "position_m: [0.35, 0.0, -0.33]")], None,
+     "camera.pose.position_m"),
+    ([("rpy_rad: [3.1316, 0.012, 0.018]", "rpy_rad: [0.0, 0.0, 0.0]")], None,
+     "does not look down"),
+    ([("z_range_m: [0.0, 0.05]", "z_range_m: [0.05, 0.0]")], None, "z_range_m: min 0.05"),
+    ([("width_px: 1280", "width_px: 40000")], None, "camera.width_px"),
+    ([("home_px: [820.0, 620.0]", "home_px: [5000.0, 620.0]")], None, "outside the 1280x1024"),
+    ([], lambda r: r.replace("[538.0, 610.0]", "[531.0, 536.0]"), "grooves must be at least"),
+    ([], lambda r: r.replace("[530.0, 665.0]", "[1530.0, 665.0]"),
+     "wires.2.groove_px (green)"),
+])
+def test_cross_field_problems_are_named(tmp_path, root, base, edits, recipe, says):
+    with pytest.raises(ConfigError) as e:
+        load_config(_cfg_with(tmp_path, root, base, *edits, recipe=recipe))
+    assert says in str(e.value)
+
+
+def test_config_check_opens_the_colour_file_and_builds_the_drivers(tmp_path, root):
+    hil = (root / "config" / "hil.yaml").read_text()
+    hil = hil.replace("recipes_dir: recipes", f"recipes_dir: {root / 'config' / 'recipes'}")
+    hil = hil.replace("eds/cellctl_cia401_io.eds", "eds/missing.eds")
+    bad = write(tmp_path, hil + "\n".replace("\n", ""), name="hil.yaml")
+    (tmp_path / "colors.yaml").write_text("not: a colour table\n")
+    r = cellctl("config", "check", str(bad))
+    assert r.returncode == 1 and "drivers.gripper (cia401)" in r.stderr
+    assert "missing.eds" in r.stderr
+
+
+# ---- property: any YAML of the schema's shape loads or is a ConfigError ------------
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+_leaf = st.one_of(st.none(), st.booleans(), st.integers(-10**6, 10**6),
+                  st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=8))
+_value = st.recursive(_leaf, lambda kids: st.lists(kids, max_size=4)
+                      | st.dictionaries(st.text(max_size=6), kids, max_size=4), max_leaves=12)
+_PATHS = [("camera", "fps"), ("camera", "width_px"), ("camera", "intrinsics"),
+          ("camera", "pose", "position_m"), ("robot", "link1"), ("robot", "tau_max"),
+          ("controller", "home_px"), ("controller", "grip"), ("loop",), ("sim", "wire"),
+          ("vision", "window_px"), ("recipe",), ("drivers", "motion"), ("cell", "name"),
+          ("robot", "joint_limits"), ("controller", "kappa_I")]
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow,
+                                                                  HealthCheck.function_scoped_fixture])
+@given(edits=st.lists(st.tuples(st.sampled_from(_PATHS), _value), min_size=1, max_size=3))
+def test_load_config_on_random_yaml_loads_or_names_a_problem(tmp_path, root, edits):
+    import yaml
+
+    data = yaml.safe_load((root / "config" / "sim.yaml").read_text())
+    data["recipes_dir"] = str(root / "config" / "recipes")
+    for path, value in edits:
+        cur = data
+        for key in path[:-1]:
+            if not isinstance(cur.get(key), dict):
+                cur[key] = {}
+            cur = cur[key]
+        cur[path[-1]] = value
+    p = tmp_path / "random.yaml"
+    p.write_text(yaml.safe_dump(data))
+    t0 = time.monotonic()
+    try:
+        load_config(p)
+    except ConfigError as e:
+        assert str(e)
+    assert time.monotonic() - t0 < 5
+
+
+def test_mujoco_warnings_go_to_the_log_not_to_a_file(tmp_path, monkeypatch, caplog):
+    import math
+
+    import mujoco
+
+    import sim_backend.world  # noqa: F401  (installs the handler)
+
+    monkeypatch.chdir(tmp_path)
+    m = mujoco.MjModel.from_xml_string('<mujoco><worldbody><body><joint type="slide"/>'
+                                       '<geom size="0.1"/></body></worldbody></mujoco>')
+    d = mujoco.MjData(m)
+    d.qpos[0] = math.nan
+    with caplog.at_level("WARNING", logger="cellctl.sim"):
+        mujoco.mj_step(m, d)
+    assert any("MuJoCo: Nan" in r.message for r in caplog.records)
+    assert not (tmp_path / "MUJOCO_LOG.TXT").exists()
+
+
+def test_every_option_has_help_text():
+    import argparse
+
+    from cellctl.cli import build_parser
+
+    missing = []
+
+    def walk(p, path):
+        for a in p._actions:
+            if isinstance(a, argparse._SubParsersAction):
+                for name, sub in a.choices.items():
+                    walk(sub, [*path, name])
+            elif not a.help and a.dest != "help":
+                missing.append(f"{' '.join(path)} {a.option_strings or a.dest}")
+
+    walk(build_parser(), ["cellctl"])
+    assert missing == []

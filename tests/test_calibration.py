@@ -93,3 +93,12 @@ def test_handeye_recovers_the_camera_pose_and_config_reads_it(cfg, tmp_path, roo
 def test_handeye_rejects_too_few_samples(cfg):
     with pytest.raises(CalibrationError, match="at least 6"):
         calibrate_handeye(cfg, np.zeros((3, 3)), np.zeros((3, 2)))
+
+
+def test_intrinsics_refuses_one_view_repeated_and_mixed_sizes(views):
+    with pytest.raises(CalibrationError, match="same place in every view"):
+        calibrate_intrinsics([views[0]] * 4, (8, 5), 0.01)
+    with pytest.raises(CalibrationError, match="different sizes"):
+        calibrate_intrinsics([views[0], views[1][:512, :640]], (8, 5), 0.01)
+    with pytest.raises(CalibrationError, match="must be positive"):
+        calibrate_intrinsics(views, (8, 5), 0.0)
