@@ -91,7 +91,7 @@ class SimWorld:
         self.gripper.reset()
         self.grooves.reset()
         self.events: list[WorldEvent] = []
-        self._tool_prev = d.site_xpos[self._tool, :2].copy()
+        self._tool_prev = tuple(d.site_xpos[self._tool, :2].tolist())
         self._tool_speed = 0.0
         self._listeners = []
         self._hand_on: dict[int, Hand] = {}
@@ -168,15 +168,17 @@ class SimWorld:
     def step(self) -> None:
         d = self.data
         t = self.t
-        tips = self.tips_xy()
-        tool = d.site_xpos[self._tool, :2]
-        self._tool_speed = math.hypot(*(tool - self._tool_prev)) / self.dt
-        self._tool_prev[:] = tool
+        # plain floats: this runs every millisecond (the tips are read only when needed)
+        tx, ty = d.site_xpos[self._tool, 0:2].tolist()
+        px, py = self._tool_prev
+        self._tool_speed = math.hypot(tx - px, ty - py) / self.dt
+        self._tool_prev = (tx, ty)
+        tool = (tx, ty)
         g = self.gripper
 
         change = g.advance(t)
         if change == "shut":
-            i = g.try_capture(tool, self._tool_speed, tips, [True] * self.n_wires)
+            i = g.try_capture(tool, self._tool_speed, self.tips_xy(), [True] * self.n_wires)
             if i is not None:
                 g.held = i
                 self._tie(self._eq_grip[i], self._tip_in_quill(i))
@@ -191,7 +193,7 @@ class SimWorld:
             i, g.held = g.held, None
             d.eq_active[self._eq_grip[i]] = 0
             self._event("released", i)
-            j = self.grooves.capture(i, tips[i])
+            j = self.grooves.capture(i, self.tips_xy()[i])
             if j is not None:
                 gx, gy = self.grooves.xy[j]
                 self._tie(self._eq_groove[i], (gx, gy, self.layout.z_m))
@@ -207,7 +209,8 @@ class SimWorld:
                 self.grooves.release(i)
                 d.eq_active[self._eq_groove[i]] = 0
                 self._event("escaped" if j == i else "unseated", i)
-        self._hands(t, tips)
+        if self.hands:
+            self._hands(t, self.tips_xy())
         mujoco.mj_step(self.model, d)
         self.t = t + self.dt
 
