@@ -8,7 +8,10 @@
    controller → write, the MuJoCo step inside the sim driver's write) and period.
 2. The control process is paused; the vision process goes on rendering and
    detecting at 60 fps, so the machine carries the same load; the C loop runs for
-   the same duration at the same SCHED_FIFO priority and CPU.
+   as long at the same SCHED_FIFO priority and CPU, its samples binned as the Python
+   loop's.
+The two alternate in windows of about 10 s (up to six), so that a slow minute of this
+shared machine falls on both alike; the histograms of all windows are summed.
 
 Both are printed with the same keys: p50/p99/p99.9/max of the wake-up lateness
 (how long after its absolute deadline the loop was running) and `late`, the ticks
@@ -27,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cellctl.runtime.channels import Command
+from cellctl.runtime.channels import HIST_BINS, Command
 from cellctl.runtime.service import CellService, ServiceOptions
 
 C_SOURCE = Path(__file__).with_name("rtloop.c")
@@ -64,12 +67,27 @@ def build_c_loop(workdir: Path) -> Path:
     return exe
 
 
-def run(config_path: str | None, duration_s: float = 10.0, environ=None) -> dict:
+def _c_hist(values_ns: list[int]) -> np.ndarray:
+    """The C loop's samples in the Python loop's 1 µs bins (the last bin: the rest)."""
+    us = np.minimum(np.asarray(values_ns, dtype=np.int64) // 1000, HIST_BINS - 1)
+    return np.bincount(np.maximum(us, 0), minlength=HIST_BINS).astype(float)
+
+
+def run(config_path: str | None, duration_s: float = 10.0, environ=None,
+        windows: int | None = None) -> dict:
+    """`duration_s` of each loop, in alternating windows (Python, then C, ...), so that
+    the machine's slow minutes fall on both alike; the histograms are summed."""
     lines: list[dict] = []
     svc = CellService(ServiceOptions(config_path=config_path, environ=environ,
                                      log=lines.append, first_seed=0))
     cfg = svc.cfg
     period_us = round(1e6 / cfg.loop.rate_hz)
+    n_win = windows or max(1, min(6, int(duration_s // 5)))
+    win_s = duration_s / n_win
+    keys = ("late_hist", "compute_hist", "period_hist", "work_hist")
+    h = {k: np.zeros(HIST_BINS) for k in keys}
+    c_late, c_period = np.zeros(HIST_BINS), np.zeros(HIST_BINS)
+    c_fifo = False
     with tempfile.TemporaryDirectory() as tmp:
         exe = build_c_loop(Path(tmp))
         svc.start()
@@ -78,38 +96,42 @@ def run(config_path: str | None, duration_s: float = 10.0, environ=None) -> dict
             worker.start()
             time.sleep(1.0)                    # the first cable under way
             tm = svc.ch.timing
-            h0 = {k: tm.field(k).copy() for k in ("late_hist", "compute_hist",
-                                                  "period_hist", "work_hist")}
-            time.sleep(duration_s)
-            h = {k: tm.field(k).copy() - h0[k] for k in h0}
-            svc.stop_requested = True
-            worker.join(5.0)
-            svc.send(Command.SUSPEND)
-            svc.send(Command.FREERUN, 1.0, to="vision")
             cpu = int(svc.state("rt_cpu"))
             py_fifo = bool(svc.state("rt_fifo"))
             prio = cfg.loop.sched_fifo_priority if py_fifo else 0
-            ticks = int(duration_s * cfg.loop.rate_hz)
-            res = subprocess.run([str(exe), str(period_us * 1000), str(ticks), str(prio),
-                                  str(max(cpu, 0))], capture_output=True, text=True,
-                                 check=True, timeout=duration_s * 3 + 30)
-            c = json.loads(res.stdout)
-            svc.send(Command.FREERUN, 0.0, to="vision")
+            for _ in range(n_win):
+                h0 = {k: tm.field(k).copy() for k in keys}
+                time.sleep(win_s)
+                for k in keys:
+                    h[k] += tm.field(k) - h0[k]
+                svc.send(Command.SUSPEND)
+                svc.send(Command.FREERUN, 1.0, to="vision")
+                res = subprocess.run([str(exe), str(period_us * 1000),
+                                      str(int(win_s * cfg.loop.rate_hz)), str(prio),
+                                      str(max(cpu, 0)), "raw"], capture_output=True,
+                                     text=True, check=True, timeout=win_s * 3 + 30)
+                c = json.loads(res.stdout)
+                c_fifo = c["fifo"]
+                c_late += _c_hist(c["lateness_ns"])
+                c_period += _c_hist(np.abs(np.asarray(c["period_ns"]) - period_us * 1000))
+                svc.send(Command.FREERUN, 0.0, to="vision")
+                svc.send(Command.RESUME)
+            svc.stop_requested = True
+            worker.join(5.0)
         finally:
             svc.shutdown()
-    py = hist_stats(h["late_hist"])
     comp = hist_stats(h["compute_hist"])
     work = hist_stats(h["work_hist"])
     cables = [r for r in svc.records if r.outcome == "done"]
     return {
-        "bench": "loop", "duration_s": duration_s,
-        "python": py, "c": c["lateness"],
+        "bench": "loop", "duration_s": duration_s, "windows": n_win,
+        "python": hist_stats(h["late_hist"]), "c": hist_stats(c_late),
         "period_jitter": {"python": hist_stats(_jitter_hist(h["period_hist"], period_us)),
-                          "c": c["period_jitter"]},
+                          "c": hist_stats(c_period)},
         "compute_us": {"median": comp["p50_us"], "p99": comp["p99_us"], "max": comp["max_us"]},
         "tick_work_us": {"median": work["p50_us"], "p99": work["p99_us"]},
-        "ticks": int(h["late_hist"].sum()),
-        "sched_fifo": {"python": py_fifo, "c": c["fifo"]},
+        "ticks": {"python": int(h["late_hist"].sum()), "c": int(c_late.sum())},
+        "sched_fifo": {"python": py_fifo, "c": c_fifo},
         "cables_done": len(cables), "vision": cfg.sim.service_vision,
     }
 
@@ -122,8 +144,9 @@ def render(res: dict) -> str:
 
     c = res["compute_us"]
     return "\n".join([
-        f"loop bench: {res['duration_s']:.0f} s each, {res['ticks']} Python ticks under the "
-        f"simulated service ({res['vision']} vision, {res['cables_done']} cables done)",
+        f"loop bench: {res['duration_s']:.0f} s each in {res['windows']} alternating windows, "
+        f"{res['ticks']['python']} Python and {res['ticks']['c']} C ticks, under the simulated "
+        f"service ({res['vision']} vision, {res['cables_done']} cables done)",
         "wake-up lateness after the absolute deadline",
         row("python", res["python"]), row("c", res["c"]),
         "period jitter |period - 1 ms|",

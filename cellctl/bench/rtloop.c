@@ -33,7 +33,11 @@ static void stats(const char *name, long long *v, long n, long long late_ns) {
 }
 
 int main(int argc, char **argv) {
-    if (argc != 5) { fprintf(stderr, "usage: rtloop PERIOD_NS TICKS PRIORITY CPU\n"); return 2; }
+    if (argc != 5 && argc != 6) {
+        fprintf(stderr, "usage: rtloop PERIOD_NS TICKS PRIORITY CPU [raw]\n");
+        return 2;
+    }
+    int raw = argc == 6 && strcmp(argv[5], "raw") == 0;
     long long period = atoll(argv[1]);
     long n = atol(argv[2]);
     int prio = atoi(argv[3]), cpu = atoi(argv[4]);
@@ -65,6 +69,14 @@ int main(int argc, char **argv) {
     }
     printf("{\"fifo\": %s, \"memory_locked\": %s, \"cpu_dma_latency\": %s, ",
            fifo ? "true" : "false", locked ? "true" : "false", qos >= 0 ? "true" : "false");
+    if (raw) {  /* every tick, for the caller's statistics (the same as the Python loop's) */
+        printf("\"lateness_ns\": [");
+        for (long i = 0; i < n; i++) printf(i ? ",%lld" : "%lld", late[i]);
+        printf("], \"period_ns\": [");
+        for (long i = 0; i < n; i++) printf(i ? ",%lld" : "%lld", per[i]);
+        printf("]}\n");
+        return 0;
+    }
     stats("lateness", late, n, 1000000LL);
     printf(", ");
     for (long i = 0; i < n; i++) per[i] = llabs(per[i] - period);

@@ -1,0 +1,24 @@
+"""`cellctl bench loop` runs end to end: the service's loop and the C loop built with cc,
+reported with the keys of docs/design.md 3.6 (figures are not checked: speed is the
+bench's business, not the tests')."""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+
+import pytest
+
+
+@pytest.mark.skipif(shutil.which("cc") is None, reason="no C compiler (cc)")
+def test_bench_loop_prints_both_loops_with_the_same_keys():
+    r = subprocess.run([sys.executable, "-m", "cellctl.cli", "bench", "loop", "--duration", "2",
+                        "--json"], capture_output=True, text=True, timeout=120,
+                       env={**os.environ, "CELLCTL__SIM__SERVICE_VISION": "truth"})
+    assert r.returncode == 0, r.stderr[-1500:]
+    d = json.loads(r.stdout)
+    keys = {"p50_us", "p99_us", "p999_us", "max_us", "late"}
+    assert d["bench"] == "loop" and keys <= set(d["python"]) and keys <= set(d["c"])
+    assert d["ticks"]["python"] > 500 and d["ticks"]["c"] == 2000
+    assert d["compute_us"]["median"] is not None
