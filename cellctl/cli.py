@@ -138,13 +138,50 @@ def _cmd_sim(args) -> int:
 
 
 def _cmd_run(args) -> int:
-    from cellctl.runtime.service import ServiceOptions, run_service
+    from cellctl.api.auth import TokenError, load_tokens_file
+    from cellctl.api.context import ServiceSettings
+    from cellctl.api.server import serve
+    from cellctl.config import ConfigError, load_config
+    from cellctl.runtime.service import print_line
 
     if args.cables is not None and args.cables < 1:
         print("cellctl run: --cables must be at least 1", file=sys.stderr)
         return 2
-    return run_service(ServiceOptions(config_path=args.config, cables=args.cables,
-                                      first_seed=args.first_seed, data_dir=args.data_dir))
+    try:
+        cfg = load_config(args.config)
+        tokens = dict(cfg.api.tokens)
+        tokens_file = args.tokens_file or cfg.api.tokens_file
+        if tokens_file:
+            from pathlib import Path
+
+            tf = Path(tokens_file)
+            if not tf.is_absolute() and not args.tokens_file:
+                tf = Path(cfg.source_dir) / tf
+            tokens.update(load_tokens_file(tf))
+    except (ConfigError, TokenError) as e:
+        print(f"cellctl run: {e}", file=sys.stderr)
+        return 1
+    s = ServiceSettings(config_path=args.config, data_dir=args.data_dir,
+                        first_seed=args.first_seed, tokens=tokens, auto_cables=args.cables,
+                        log=print_line)
+    rc = serve(s, args.host or cfg.api.host, args.port or cfg.api.port)
+    print_line({"event": "stopped", "exit_code": rc})
+    return rc
+
+
+def _cmd_tokens(args) -> int:
+    from cellctl.api.auth import write_tokens_file
+
+    try:
+        write_tokens_file(args.path)
+    except FileExistsError:
+        print(f"cellctl tokens: {args.path} exists (kept as it is)", file=sys.stderr)
+        return 0 if args.keep else 1
+    except OSError as e:
+        print(f"cellctl tokens: {args.path}: {e.strerror}", file=sys.stderr)
+        return 1
+    print(f"cellctl tokens: wrote a token per role to {args.path} (mode 600)", file=sys.stderr)
+    return 0
 
 
 def _cmd_calibrate(args) -> int:
@@ -270,17 +307,29 @@ def build_parser() -> argparse.ArgumentParser:
                     help="the calibration file to write (camera.calibration_file)")
     ch.set_defaults(func=_cmd_calibrate)
 
-    r = sub.add_parser("run", help="the long-running cell service (control and vision "
-                       "processes, production cable after cable)")
+    r = sub.add_parser("run", help="the long-running cell service: control and vision "
+                       "processes, REST for the MES and the soldering machine, Zenoh "
+                       "telemetry, records (docs/service.md)")
     r.add_argument("--config", default=str(DEFAULT_CONFIG),
                    help="cell config (default: the embedded simulated cell)")
     r.add_argument("--cables", type=int, default=None,
-                   help="stop after N cables (default: run until SIGTERM/SIGINT)")
+                   help="produce one order of N cables at once, then exit (default: wait "
+                   "for the MES; run until SIGTERM/SIGINT)")
     r.add_argument("--first-seed", type=int, default=None,
                    help="simulated cell: the first cable's seed (default: random, logged)")
     r.add_argument("--data-dir", default="cellctl-data",
-                   help="where fault flight recorders are written")
+                   help="records (cellctl.sqlite3) and fault flight recorders")
+    r.add_argument("--tokens-file", default=None,
+                   help="API tokens, `role=token` lines (default: the config's api.tokens_file)")
+    r.add_argument("--host", default=None, help="REST bind address (default: the config's)")
+    r.add_argument("--port", type=int, default=None, help="REST port (default: the config's)")
     r.set_defaults(func=_cmd_run)
+
+    t = sub.add_parser("tokens", help="write a new API tokens file (a random token per role)")
+    t.add_argument("path", help="the file to write (mode 600); an existing one is never replaced")
+    t.add_argument("--keep", action="store_true",
+                   help="exit 0 when the file already exists (make run)")
+    t.set_defaults(func=_cmd_tokens)
 
     s = sub.add_parser("sim", help="one closed-loop run of the simulated cell")
     s.add_argument("scenario", choices=["exp1", "exp2", "exp3", "random"],

@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from cellctl.errors import CellctlError
 
@@ -220,17 +220,50 @@ class LoopConfig(_Strict):
 
 
 class ApiConfig(_Strict):
+    """REST for the MES and the soldering machine (docs/service.md)."""
+
     host: str = "127.0.0.1"
     port: Annotated[int, Field(ge=1, le=65535)] = 8080
-    # Role → bearer token. Set them from the environment, never in a committed file.
+    # Role → bearer token. Set them from the environment (CELLCTL__API__TOKENS__MES=…) or a
+    # tokens file, never in a committed file.
     tokens: dict[Literal["mes", "solder", "operator", "viewer"], str] = {}
+    tokens_file: str | None = None      # lines `role=token`; relative to the config's folder
+    enabled: bool = True
+
+    @field_validator("tokens")
+    @classmethod
+    def _tokens_long_enough(cls, v: dict[str, str]) -> dict[str, str]:
+        short = [role for role, tok in v.items() if len(tok) < 16]
+        if short:
+            raise ValueError(f"tokens of {short} are shorter than 16 characters")
+        return v
 
 
 class ZenohConfig(_Strict):
+    """Telemetry under cellctl/<line>/<cell>/… (docs/service.md)."""
+
+    enabled: bool = True
     mode: Literal["peer", "client"] = "peer"
     listen: list[str] = ["tcp/127.0.0.1:7447"]
     connect: list[str] = []
     multicast_scouting: bool = False
+    config_file: str | None = None      # a full zenoh JSON5 config (TLS, ACL); overrides the above
+    state_hz: Annotated[float, Field(ge=1, le=1000)] = 50.0
+    control_hz: Annotated[float, Field(ge=1, le=1000)] = 100.0
+    queue: Annotated[int, Field(ge=16, le=100000)] = 2048   # full: drop and count, never block
+
+
+class ProductionConfig(_Strict):
+    """The cell supervisor's cycle (docs/service.md)."""
+
+    cycle_timeout_s: Annotated[float, Field(gt=0, le=3600)] = 60.0   # cable in → cable out
+    ideal_cycle_s: Annotated[float, Field(gt=0, le=3600)] = 3.6      # OEE performance
+    # The embedded soldering machine of the simulated cell answers "soldered" this long
+    # after a cable is ready; null: a real one answers over REST.
+    simulated_solder_s: Annotated[float, Field(ge=0, le=600)] | None = None
+    webhook_url: str | None = Field(None, pattern=r"^https?://")   # told "cable ready"
+    webhook_timeout_s: Annotated[float, Field(gt=0, le=30)] = 2.0
+    webhook_attempts: Annotated[int, Field(ge=1, le=20)] = 6        # back-off 0.25 s × 2^k
 
 
 class SimWireConfig(_Strict):
@@ -326,6 +359,7 @@ class CellConfig(_Strict):
     loop: LoopConfig = LoopConfig()
     api: ApiConfig = ApiConfig()
     zenoh: ZenohConfig = ZenohConfig()
+    production: ProductionConfig = ProductionConfig()
     sim: SimConfig = SimConfig()
     drivers: DriversConfig = DriversConfig()
     hil: HilConfig = HilConfig()

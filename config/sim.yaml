@@ -53,8 +53,15 @@ loop:
   max_missed_in_row: 20
 
 api:
-  host: 127.0.0.1
+  host: 127.0.0.1          # beyond loopback only with tokens (docs/service.md)
   port: 8080
+
+# The cell supervisor's cycle. The embedded soldering machine answers "soldered" this long
+# after a cable is ready; a real cell leaves it out and the machine answers over REST.
+production:
+  cycle_timeout_s: 60
+  ideal_cycle_s: 3.6
+  simulated_solder_s: 0.1
 
 zenoh:
   mode: peer

@@ -96,8 +96,9 @@ def test_missing_file_and_missing_recipe(tmp_path, root):
 
 def test_environment_overrides(root):
     cfg = load_config(root / "config" / "sim.yaml",
-                      environ={"CELLCTL__API__PORT": "9090", "CELLCTL__API__TOKENS__MES": "s3cret"})
-    assert cfg.api.port == 9090 and cfg.api.tokens["mes"] == "s3cret"
+                      environ={"CELLCTL__API__PORT": "9090",
+                               "CELLCTL__API__TOKENS__MES": "s3cret-0123456789ab"})
+    assert cfg.api.port == 9090 and cfg.api.tokens["mes"] == "s3cret-0123456789ab"
     with pytest.raises(ConfigError) as e:
         load_config(root / "config" / "sim.yaml", environ={"CELLCTL__API__PORT": "http"})
     assert "api.port (from environment CELLCTL__API__PORT)" in str(e.value)

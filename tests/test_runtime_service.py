@@ -11,6 +11,7 @@ import time
 
 import numpy as np
 import pytest
+from ports import service_env
 
 from cellctl.runtime.channels import Command
 from cellctl.runtime.service import CellService, ServiceOptions
@@ -52,7 +53,7 @@ def run_a_while(svc, seconds=1.2):
 def expect_stop(svc, name, timeout_s=3.0):
     """The fault named, the arm stopped with zero torque, the recorder kept."""
     stopped = wait_for(lambda: svc.mode() is Mode.STOPPED, timeout_s)
-    svc._collect()
+    svc.collect()
     assert stopped, f"no controlled stop for {name} (mode {svc.mode().name})"
     assert svc.faults and svc.faults[-1].fault.name == name, [f.as_json() for f in svc.faults]
     sf = svc.faults[-1]
@@ -71,7 +72,7 @@ def reset(svc):
 
 def test_runs_a_cable_and_reports_it(svc):
     svc.start_cable()
-    recs = wait_for(lambda: svc._collect()[0] or None, 20.0, 0.05)
+    recs = wait_for(lambda: svc.collect()[0] or None, 20.0, 0.05)
     assert recs and recs[0].outcome == "done" and recs[0].seated_truth == 4
     assert 2.0 < recs[0].cycle_time_s < 10.0
     assert svc.state("rt_cpu") >= 0
@@ -125,7 +126,7 @@ def test_vision_process_killed_is_seen_within_100_ms(svc):
 
 
 def cellctl(*args, env=None, **kw):
-    e = dict(os.environ, **(env or {}))
+    e = dict(os.environ, **service_env(), **(env or {}))
     return subprocess.Popen([sys.executable, "-m", "cellctl.cli", *args], env=e,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
 
@@ -143,7 +144,8 @@ def test_cellctl_run_three_cables_with_rendered_vision(tmp_path):
 
 
 def test_sigterm_mid_cable_stops_within_2_s(tmp_path):
-    p = cellctl("run", "--first-seed", "5", "--data-dir", str(tmp_path), env=TRUTH)
+    p = cellctl("run", "--cables", "5", "--first-seed", "5", "--data-dir", str(tmp_path),
+                env=TRUTH)
     first = json.loads(p.stdout.readline())
     assert first["event"] == "started"
     time.sleep(1.0)
@@ -154,3 +156,6 @@ def test_sigterm_mid_cable_stops_within_2_s(tmp_path):
     lines = [json.loads(x) for x in out.splitlines()]
     assert lines[-1]["event"] == "stopped"
     assert any(x["event"] == "cable" and x["outcome"] == "stopped" for x in lines)
+    # the cable in work is on record as aborted, and the order ended with the stop
+    assert any(x["event"] == "cycle" and x["outcome"] == "aborted" for x in lines)
+    assert any(x["event"] == "production" and x.get("reason") == "stopped" for x in lines)

@@ -88,6 +88,16 @@ def vision_layout(n_wires: int) -> Layout:
     ])
 
 
+def state_block(prefix: str, n_wires: int, create: bool = False,
+                same_process: bool = False) -> SharedBlock:
+    return SharedBlock(f"{prefix}_st", state_layout(n_wires), create, same_process)
+
+
+def vision_block(prefix: str, n_wires: int, create: bool = False,
+                 same_process: bool = False) -> SharedBlock:
+    return SharedBlock(f"{prefix}_vi", vision_layout(n_wires), create, same_process)
+
+
 EVENT_WIDTH = 4      # cable_id, t_s, kind, wire
 CYCLE_FIELDS = ("cable_id", "seed", "outcome", "cycle_time_s", "regrasps", "realigns",
                 "fault_code", "fault_arg", "t_end_s", "seated_truth", "n_wires",
@@ -110,9 +120,9 @@ class Channels:
         p, n, c = self.prefix, self.n_wires, self.create
         self.cmd_control = SharedBlock(f"{p}_cc", command_layout(), c)
         self.cmd_vision = SharedBlock(f"{p}_cv", command_layout(), c)
-        self.state = SharedBlock(f"{p}_st", state_layout(n), c)
+        self.state = state_block(p, n, c)
         self.world = SharedBlock(f"{p}_wd", world_layout(n, self.points_per_wire), c)
-        self.vision = SharedBlock(f"{p}_vi", vision_layout(n), c)
+        self.vision = vision_block(p, n, c)
         self.events = EventRing(f"{p}_ev", EVENT_WIDTH, 4096, c)
         self.cycles = EventRing(f"{p}_cy", len(CYCLE_FIELDS), 1024, c)
         self.recorder = SharedBlock(f"{p}_rc", Layout(

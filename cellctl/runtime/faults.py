@@ -36,6 +36,7 @@ CELL_FAULTS: dict[str, str] = {
     "control_process_died": "the control process exited",
     "stop_requested": "a software stop was requested",
     "driver_error": "a driver raised an error in its cyclic part",
+    "cycle_timeout": "a cable did not leave the cell within production.cycle_timeout_s",
 }
 CABLE_FAULTS: dict[str, str] = {
     "regrasp_limit": "a wire kept slipping out of the gripper",

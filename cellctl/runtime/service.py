@@ -15,7 +15,6 @@ import contextlib
 import json
 import os
 import random
-import signal
 import subprocess
 import sys
 import time
@@ -32,6 +31,7 @@ from cellctl.runtime.channels import (
     Channels,
     Command,
     CommandSender,
+    EventKind,
     state_layout,
 )
 from cellctl.runtime.faults import FAULT_CODE, Fault
@@ -64,6 +64,14 @@ class CableRecord:
 
     def as_json(self) -> dict:
         return {"event": "cable", **self.__dict__}
+
+
+@dataclass(frozen=True)
+class RuntimeEvent:
+    cable_id: int
+    t_s: float
+    kind: str              # grasped | lost_grip | seated | escaped | realign | home | ...
+    wire: str | None
 
 
 @dataclass
@@ -101,7 +109,7 @@ class CellService:
         self.stop_requested = False
         self._state = np.zeros(state_layout(self.n).size)
         self._fault_seq = 0
-        self.log = opts.log or _print_line
+        self.log = opts.log or print_line
         seed0 = opts.first_seed
         self.first_seed = seed0 if seed0 is not None else random.randrange(1, 2**31)
         self.next_seed = self.first_seed
@@ -174,7 +182,7 @@ class CellService:
                 p.kill()
                 _join(p, 0.5)
         if self.ch is not None:
-            self._collect()
+            self.collect()
         if self.ch is not None:
             self.ch.close()
             self.ch = None
@@ -221,7 +229,7 @@ class CellService:
                 return name
         return None
 
-    def _collect(self) -> tuple[list[CableRecord], list[ServiceFault]]:
+    def collect(self) -> tuple[list[CableRecord], list[ServiceFault]]:
         """New cable records and faults from shared memory."""
         if self.ch is None:
             return [], []
@@ -255,6 +263,18 @@ class CellService:
                 new_f.append(sf)
                 self.log(sf.as_json())
         return new_rec, new_f
+
+    def new_events(self) -> list[RuntimeEvent]:
+        """The controller's decisions since the last call (grasped, seated, ...)."""
+        if self.ch is None:
+            return []
+        colors = self.recipe.colors
+        out = []
+        for cable_id, t_s, kind, wire in self.ch.events.read_new():
+            w = int(wire)
+            out.append(RuntimeEvent(int(cable_id), float(t_s), EventKind(int(kind)).name.lower(),
+                                    colors[w] if 0 <= w < len(colors) else None))
+        return out
 
     def recorder(self) -> np.ndarray:
         """The flight recorder the control process copied out at its last fault."""
@@ -296,7 +316,7 @@ class CellService:
             dead = self.watch(WATCH_S)
             if dead is not None:
                 return self._child_died(dead)
-            recs, faults = self._collect()
+            recs, faults = self.collect()
             if recs:
                 cable_open = False
             if any(not sf.fault.is_cable_fault for sf in faults):
@@ -310,7 +330,7 @@ class CellService:
             t0 = time.monotonic()
             while self.mode() is not Mode.STOPPED and time.monotonic() - t0 < 2.0:
                 time.sleep(0.005)
-            self._collect()
+            self.collect()
         else:
             f = Fault(fname, time.monotonic(), detail=f"exit code {code}")
             sf = ServiceFault(f)
@@ -319,7 +339,7 @@ class CellService:
         return 1
 
 
-def _print_line(d: dict) -> None:
+def print_line(d: dict) -> None:
     """One structured line on stdout: the event first, then the UTC time."""
     now = time.time()
     stamp = time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime(now)) + f".{int(now % 1 * 1e3):03d}Z"
@@ -331,27 +351,4 @@ def _join(p: subprocess.Popen, timeout_s: float) -> None:
         p.wait(max(0.0, timeout_s))
 
 
-def run_service(opts: ServiceOptions) -> int:
-    svc = CellService(opts)
-
-    def on_signal(_sig, _frm) -> None:
-        svc.stop_requested = True
-
-    old = {s: signal.signal(s, on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
-    try:
-        svc.start()
-        rc = svc.produce()
-        return rc
-    except ServiceError as e:
-        print(f"cellctl run: {e}", file=sys.stderr)
-        return 1
-    finally:
-        svc.shutdown()
-        done = sum(r.outcome == "done" for r in svc.records)
-        svc.log({"event": "stopped", "cables": len(svc.records), "done": done,
-                 "faults": [sf.fault.label for sf in svc.faults]})
-        for s, h in old.items():
-            signal.signal(s, h)
-
-
-__all__ = ["CellService", "ServiceOptions", "os", "run_service"]
+__all__ = ["CellService", "ServiceOptions", "print_line"]

@@ -44,7 +44,8 @@ class Layout:
 class SharedBlock:
     HEADER = 8  # bytes: the uint64 sequence counter
 
-    def __init__(self, name: str, layout: Layout, create: bool = False):
+    def __init__(self, name: str, layout: Layout, create: bool = False,
+                 same_process: bool = False):
         self.layout = layout
         nbytes = self.HEADER + 8 * max(1, layout.size)
         self.name = name
@@ -58,9 +59,12 @@ class SharedBlock:
         else:
             self.shm = shared_memory.SharedMemory(name=name)
             # Only the creator unlinks. Python 3.11 registers every attach with this
-            # process' resource tracker, which would unlink the segment at our exit.
-            with contextlib.suppress(Exception):
-                resource_tracker.unregister(self.shm._name, "shared_memory")
+            # process' resource tracker, which would unlink the segment at our exit —
+            # unless the creator is this very process (a reader beside it), whose
+            # registration must stay for its own unlink.
+            if not same_process:
+                with contextlib.suppress(Exception):
+                    resource_tracker.unregister(self.shm._name, "shared_memory")
         buf = self.shm.buf
         self.seq = np.ndarray((1,), np.uint64, buffer=buf, offset=0)
         self.data = np.ndarray((max(1, layout.size),), np.float64, buffer=buf,

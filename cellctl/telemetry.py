@@ -1,0 +1,196 @@
+"""Telemetry over Zenoh under `cellctl/<line>/<cell>/<topic>`:
+
+| key | what | when |
+|---|---|---|
+| `state` | cell state, joint state, loop counters | `zenoh.state_hz` (50 Hz) |
+| `control` | x, x_o, w, a, target, phase, V, τ, timing | `zenoh.control_hz` (100 Hz), decimated |
+| `vision` | each wire's estimated tip and whether it is seen (no images) | each new frame |
+| `event` | the controller's decisions (grasped, seated, ...) | as they happen |
+| `cycle` | a committed cycle record | as it happens |
+| `status`, `config` | queryables: the supervisor's status, the running config | on query |
+
+Every payload is JSON with `"schema": 1`. A sampler thread reads the runtime's shared
+memory; a publisher thread puts what is queued. The queue is bounded: when it is full
+a sample is dropped and counted (`dropped`), nobody waits — least of all the control
+loop, which never sees any of this (docs/design.md 4).
+"""
+
+from __future__ import annotations
+
+import atexit
+import contextlib
+import json
+import queue
+import threading
+import time
+from collections.abc import Callable
+
+from cellctl.config import CellConfig
+
+SCHEMA = 1
+TOPICS = ("state", "control", "vision", "event", "cycle")
+
+
+def zenoh_config(cfg: CellConfig):
+    """The session's config: the file named by zenoh.config_file (TLS, ACL, a router),
+    else peer/client mode on the listed endpoints with scouting off."""
+    import zenoh
+
+    z = cfg.zenoh
+    if z.config_file:
+        from pathlib import Path
+
+        p = Path(z.config_file)
+        return zenoh.Config.from_file(str(p if p.is_absolute() else Path(cfg.source_dir) / p))
+    conf = zenoh.Config()
+    conf.insert_json5("mode", json.dumps(z.mode))
+    if z.mode == "peer":
+        conf.insert_json5("listen/endpoints", json.dumps(z.listen))
+    conf.insert_json5("connect/endpoints", json.dumps(z.connect))
+    conf.insert_json5("scouting/multicast/enabled", json.dumps(z.multicast_scouting))
+    conf.insert_json5("scouting/gossip/enabled", "false")
+    return conf
+
+
+def _finite(v):
+    """JSON has no NaN: a non-finite number is null."""
+    if isinstance(v, float):
+        return v if v == v and abs(v) != float("inf") else None
+    if isinstance(v, list):
+        return [_finite(x) for x in v]
+    return v
+
+
+class Telemetry:
+    def __init__(self, cfg: CellConfig, log: Callable[[dict], None] = print):
+        import zenoh
+
+        self.cfg = cfg
+        self.log = log
+        self.prefix = f"cellctl/{cfg.cell.line}/{cfg.cell.name}"
+        self.dropped = 0
+        self.published = dict.fromkeys(TOPICS, 0)
+        self._q: queue.Queue = queue.Queue(maxsize=cfg.zenoh.queue)
+        self._stop = threading.Event()
+        self._sup = None
+        self._closed = False
+        self.session = zenoh.open(zenoh_config(cfg))
+        self._pubs = {t: self.session.declare_publisher(f"{self.prefix}/{t}") for t in TOPICS}
+        self._queryables = [
+            self.session.declare_queryable(f"{self.prefix}/status", self._on_status_query),
+            self.session.declare_queryable(f"{self.prefix}/config", self._on_config_query),
+        ]
+        atexit.register(self.close)        # a session left open hangs the interpreter's exit
+        self._threads = [threading.Thread(target=self._publish_loop, name="cellctl-zenoh-pub",
+                                          daemon=True),
+                         threading.Thread(target=self._sample_loop, name="cellctl-zenoh-sample",
+                                          daemon=True)]
+        for t in self._threads:
+            t.start()
+
+    @classmethod
+    def from_config(cls, cfg: CellConfig, log: Callable[[dict], None] = print) -> Telemetry:
+        return cls(cfg, log)
+
+    def attach(self, supervisor) -> None:
+        """The supervisor whose status, config and runtime view are published."""
+        self._sup = supervisor
+
+    # ---- producers: never block ----------------------------------------------------
+    def offer(self, topic: str, payload: dict) -> bool:
+        try:
+            self._q.put_nowait((topic, payload))
+            return True
+        except queue.Full:
+            self.dropped += 1
+            return False
+
+    def event(self, d: dict) -> None:
+        self.offer("event", {**d, "t_unix": time.time()})
+
+    def cycle(self, d: dict) -> None:
+        self.offer("cycle", d)
+
+    # ---- threads ---------------------------------------------------------------------
+    def _publish_loop(self) -> None:
+        base = {"schema": SCHEMA, "line": self.cfg.cell.line, "cell": self.cfg.cell.name}
+        while not self._stop.is_set():
+            try:
+                topic, payload = self._q.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            try:
+                body = json.dumps({**base, **{k: _finite(v) for k, v in payload.items()}},
+                                  allow_nan=False)
+                self._pubs[topic].put(body)
+                self.published[topic] += 1
+            except Exception as e:  # a publishing error must not end telemetry
+                self.log({"event": "warning", "message": f"zenoh {topic}: {e}"})
+
+    def _sample_loop(self) -> None:
+        z = self.cfg.zenoh
+        state_dt, control_dt = 1.0 / z.state_hz, 1.0 / z.control_hz
+        dt = min(state_dt, control_dt, 0.5 / self.cfg.camera.fps)
+        next_state = next_control = time.monotonic()
+        last_frame = -1
+        while not self._stop.wait(dt):
+            sup = self._sup
+            view = sup.view if sup is not None else None
+            if view is None:
+                continue
+            now = time.monotonic()
+            if now >= next_control:
+                next_control = max(next_control + control_dt, now)
+                st = view.state()
+                if st is not None:
+                    self.offer("control", {k: st[k] for k in (
+                        "tick", "t_s", "wall_mono_s", "phase", "target", "x_px", "x_o_px",
+                        "w", "a", "V", "tau_nm", "late_us", "compute_us")})
+            if now >= next_state:
+                next_state = max(next_state + state_dt, now)
+                st = view.state()
+                if st is not None:
+                    cell = sup.status()
+                    self.offer("state", {
+                        "state": cell.get("state"), "ready": cell.get("ready"),
+                        "cable_id": (cell.get("cable") or {}).get("cable_id"),
+                        **{k: st[k] for k in ("tick", "t_s", "wall_mono_s", "mode", "q", "qd",
+                                              "tau_nm", "gripper_closed", "late_1ms",
+                                              "missed_in_row", "frames")}})
+            vis = view.vision()
+            if vis is not None and vis["frame"] != last_frame:
+                last_frame = vis["frame"]
+                self.offer("vision", vis)
+
+    # ---- queryables (zenoh's threads) ----------------------------------------------
+    def _reply(self, query, payload: dict) -> None:
+        body = json.dumps({"schema": SCHEMA, **payload}, default=str)
+        query.reply(query.key_expr, body)
+
+    def _on_status_query(self, query) -> None:
+        sup = self._sup
+        self._reply(query, sup.status() if sup is not None else {"state": "starting"})
+
+    def _on_config_query(self, query) -> None:
+        sup = self._sup
+        cfg = sup.cfg if sup is not None else self.cfg
+        d = cfg.model_dump(mode="json")
+        d["api"]["tokens"] = sorted(d["api"]["tokens"])      # which roles, never the tokens
+        self._reply(query, d)
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        self._stop.set()
+        for t in self._threads:
+            t.join(timeout=1.0)
+        for q in self._queryables:
+            with contextlib.suppress(Exception):
+                q.undeclare()
+        for p in self._pubs.values():
+            with contextlib.suppress(Exception):
+                p.undeclare()
+        with contextlib.suppress(Exception):
+            self.session.close()
+        atexit.unregister(self.close)
