@@ -135,6 +135,26 @@ class Channels:
     def new_prefix() -> str:
         return f"cellctl_{os.getpid()}_{secrets.token_hex(3)}"
 
+    @staticmethod
+    def remove_stale(shm_dir: str = "/dev/shm") -> list[str]:
+        """Segments of services that died without cleaning up (SIGKILL, power cut):
+        their creator's pid is gone. Unlinked, so they do not pile up in RAM."""
+        import re
+        from pathlib import Path
+
+        removed = []
+        pat = re.compile(r"^cellctl_(\d+)_[0-9a-f]{6}_[a-z]{2}$")
+        for p in Path(shm_dir).glob("cellctl_*"):
+            m = pat.match(p.name)
+            if m is None or _pid_alive(int(m.group(1))):
+                continue
+            try:
+                p.unlink()
+                removed.append(p.name)
+            except OSError:
+                pass
+        return removed
+
     def all(self):
         return (self.cmd_control, self.cmd_vision, self.state, self.world, self.vision,
                 self.events, self.cycles, self.recorder, self.timing)
@@ -142,6 +162,16 @@ class Channels:
     def close(self) -> None:
         for ch in self.all():
             ch.close()
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 class CommandSender:

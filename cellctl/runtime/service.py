@@ -118,6 +118,10 @@ class CellService:
     def start(self) -> None:
         cfg = self.cfg
         keep_off_cpu(loop_cpu(cfg.loop.cpu))   # the loop's core is the loop's alone
+        stale = Channels.remove_stale()
+        if stale:
+            self.log({"event": "warning", "message": f"removed {len(stale)} shared-memory "
+                      "segments of a service that died without cleaning up"})
         self.ch = Channels(self.prefix, self.n, cfg.sim.wire.segments + 1,
                            int(cfg.loop.recorder_s * cfg.loop.rate_hz), create=True)
         self.cmd_control = CommandSender(self.ch.cmd_control)
