@@ -343,11 +343,20 @@ class CellService:
         return 1
 
 
+# sd-daemon(3) priority prefixes, read by the journal from a service's stdout
+_PRIORITY = {"fault": "<3>", "error": "<3>", "warning": "<4>"}
+
+
 def print_line(d: dict) -> None:
-    """One structured line on stdout: the event first, then the UTC time."""
+    """One structured line on stdout: the event first, then the UTC time. Under
+    systemd (stdout is the journal) each line carries its priority, so `journalctl
+    -p warning -u cellctl` shows faults and warnings."""
     now = time.time()
     stamp = time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime(now)) + f".{int(now % 1 * 1e3):03d}Z"
-    print(json.dumps({"event": d.get("event"), "time": stamp, **d}), flush=True)
+    line = json.dumps({"event": d.get("event"), "time": stamp, **d}, default=str)
+    if os.environ.get("JOURNAL_STREAM"):
+        line = _PRIORITY.get(str(d.get("event")), "<6>") + line
+    print(line, flush=True)
 
 
 def _join(p: subprocess.Popen, timeout_s: float) -> None:
