@@ -117,6 +117,10 @@ def _cmd_bench(args) -> int:
         res = b.run(args.config, recipe=args.recipe or cfg.recipe, seeds=args.seeds,
                     scenario=args.scenario, jobs=args.jobs, vision=args.vision,
                     first_seed=args.first_seed)
+    elif args.what == "service":
+        from cellctl.bench import service as b
+
+        res = b.run(args.config, cables=args.cables, rate_hz=args.rate, window_s=args.window_s)
     else:
         from cellctl.bench import loop as b
 
@@ -234,7 +238,8 @@ def build_parser() -> argparse.ArgumentParser:
     chk.set_defaults(func=_cmd_config_check)
 
     b = sub.add_parser("bench", help="benchmarks (print figures, never pass/fail)")
-    bsub = b.add_subparsers(dest="what", required=True, metavar="{controller,vision,loop,cycle}")
+    bsub = b.add_subparsers(dest="what", required=True,
+                            metavar="{controller,vision,loop,cycle,service}")
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("--config", default=str(DEFAULT_CONFIG), help="cell config")
     common.add_argument("--json", action="store_true", help="one JSON object")
@@ -261,6 +266,15 @@ def build_parser() -> argparse.ArgumentParser:
     by.add_argument("--force-jobs", action="store_true", help="allow more jobs than CPUs")
     by.add_argument("--vision", default="truth", choices=["truth", "pipeline"],
                     help="the simulator's tips, or rendered frames through the detector")
+    bs = bsub.add_parser("service", parents=[common],
+                         help="cellctl run as the line sees it: cables/h, REST latency under "
+                         "load, the loop's lateness, Zenoh latency")
+    bs.add_argument("--cables", type=_count(1, 100_000), default=200,
+                    help="cables in the order (1..100000)")
+    bs.add_argument("--rate", type=_seconds(1.0, 5000.0), default=200.0,
+                    help="REST requests per second from the second process")
+    bs.add_argument("--window-s", type=_seconds(2.0, 600.0), default=30.0,
+                    help="length of each window with and without REST load")
     b.set_defaults(func=_cmd_bench)
 
     v = sub.add_parser("vision", help="wire-tip detection in image files, colour teach-in")

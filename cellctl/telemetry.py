@@ -133,6 +133,7 @@ class Telemetry:
         dt = min(state_dt, control_dt, 0.5 / self.cfg.camera.fps)
         next_state = next_control = time.monotonic()
         last_frame = -1
+        last_tick = {"state": -1, "control": -1}
         while not self._stop.wait(dt):
             sup = self._sup
             view = sup.view if sup is not None else None
@@ -141,18 +142,19 @@ class Telemetry:
             now = time.monotonic()
             if now >= next_control:
                 next_control = max(next_control + control_dt, now)
-                st = view.state()
+                st = self._new_tick(view, last_tick, "control")
                 if st is not None:
                     self.offer("control", {k: st[k] for k in (
                         "tick", "t_s", "wall_mono_s", "phase", "target", "x_px", "x_o_px",
                         "w", "a", "V", "tau_nm", "late_us", "compute_us")})
             if now >= next_state:
                 next_state = max(next_state + state_dt, now)
-                st = view.state()
+                st = self._new_tick(view, last_tick, "state")
                 if st is not None:
                     cell = sup.status()
                     self.offer("state", {
-                        "state": cell.get("state"), "ready": cell.get("ready"),
+                        "sampled_mono_s": now, "state": cell.get("state"),
+                        "ready": cell.get("ready"),
                         "cable_id": (cell.get("cable") or {}).get("cable_id"),
                         **{k: st[k] for k in ("tick", "t_s", "wall_mono_s", "mode", "q", "qd",
                                               "tau_nm", "gripper_closed", "late_1ms",
@@ -161,6 +163,17 @@ class Telemetry:
             if vis is not None and vis["frame"] != last_frame:
                 last_frame = vis["frame"]
                 self.offer("vision", vis)
+
+    @staticmethod
+    def _new_tick(view, last: dict, topic: str) -> dict | None:
+        """The newest tick if it is not the one last published on `topic`: a sample
+        describes a tick, so a loop that is not ticking (between simulated cables,
+        or hung) publishes nothing rather than the same tick again."""
+        st = view.state()
+        if st is None or st["tick"] == last[topic]:
+            return None
+        last[topic] = st["tick"]
+        return st
 
     # ---- queryables (zenoh's threads) ----------------------------------------------
     def _reply(self, query, payload: dict) -> None:

@@ -215,6 +215,20 @@ def test_a_valid_config_update_restarts_the_runtime_on_it(svc):
         assert op.get("/ready").status_code == 200
 
 
+def test_the_listening_socket_gets_tcp_nodelay_connections():
+    """asyncio sets TCP_NODELAY on accepted connections only when the listening socket's
+    proto is IPPROTO_TCP; without it each response waited ~40 ms for a delayed ACK."""
+    import socket
+
+    from cellctl.api.server import listen
+
+    s = listen("127.0.0.1", 0)
+    try:
+        assert s.proto == socket.IPPROTO_TCP
+    finally:
+        s.close()
+
+
 def test_the_api_never_imports_the_controller():
     code = ("import sys, cellctl.api.app, cellctl.api.server; "
             "print(any(m.startswith('cellctl.control') for m in sys.modules))")

@@ -21,7 +21,9 @@ def listen(host: str, port: int) -> socket.socket:
     """The listening socket, bound before anything starts: a port in use is one clear
     line, not a half-started cell."""
     family = socket.AF_INET6 if ":" in host else socket.AF_INET
-    sock = socket.socket(family, socket.SOCK_STREAM)
+    # proto named: asyncio sets TCP_NODELAY on accepted connections only for sockets
+    # whose proto is IPPROTO_TCP; without it every response waits ~40 ms for a delayed ACK
+    sock = socket.socket(family, socket.SOCK_STREAM, socket.IPPROTO_TCP)
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
     try:
         sock.bind((host, port))

@@ -98,6 +98,12 @@ def vision_block(prefix: str, n_wires: int, create: bool = False,
     return SharedBlock(f"{prefix}_vi", vision_layout(n_wires), create, same_process)
 
 
+def timing_block(prefix: str, create: bool = False, same_process: bool = False) -> SharedBlock:
+    return SharedBlock(f"{prefix}_tm", Layout(
+        [("late_hist", HIST_BINS), ("compute_hist", HIST_BINS), ("period_hist", HIST_BINS),
+         ("work_hist", HIST_BINS), ("ticks", 1)]), create, same_process)
+
+
 EVENT_WIDTH = 4      # cable_id, t_s, kind, wire
 CYCLE_FIELDS = ("cable_id", "seed", "outcome", "cycle_time_s", "regrasps", "realigns",
                 "fault_code", "fault_arg", "t_end_s", "seated_truth", "n_wires",
@@ -127,9 +133,7 @@ class Channels:
         self.cycles = EventRing(f"{p}_cy", len(CYCLE_FIELDS), 1024, c)
         self.recorder = SharedBlock(f"{p}_rc", Layout(
             [("count", 1), ("rows", self.recorder_rows * len(COLUMNS))]), c)
-        self.timing = SharedBlock(f"{p}_tm", Layout(
-            [("late_hist", HIST_BINS), ("compute_hist", HIST_BINS), ("period_hist", HIST_BINS),
-             ("work_hist", HIST_BINS), ("ticks", 1)]), c)
+        self.timing = timing_block(p, c)
 
     @staticmethod
     def new_prefix() -> str:

@@ -10,7 +10,8 @@ import time
 
 import numpy as np
 
-from cellctl.runtime.channels import state_block, vision_block
+from cellctl.runtime.channels import state_block, timing_block, vision_block
+from cellctl.runtime.histogram import hist_stats
 from cellctl.runtime.supervision import Mode
 
 # The PHASE_CODE order of cellctl.runtime.loop (a test keeps them equal): the view must
@@ -24,6 +25,7 @@ class RuntimeView:
         self.colors = colors
         self._st = state_block(prefix, n, same_process=same_process)
         self._vi = vision_block(prefix, n, same_process=same_process)
+        self._tm = timing_block(prefix, same_process=same_process)
         self._sbuf = np.zeros(self._st.layout.size)
         self._vbuf = np.zeros(self._vi.layout.size)
         self._lock = threading.Lock()
@@ -86,12 +88,28 @@ class RuntimeView:
                     "t_capture_s": self._get(lay, b, "t_capture"),
                     "cable_id": int(self._get(lay, b, "cable_id")), "wires": wires}
 
+    def timing(self, histogram: bool = False) -> dict | None:
+        """The control loop's wake-up lateness and tick compute time since it started
+        (p50/p99/p99.9/max, ticks late by more than 1 ms); with `histogram`, the
+        non-empty 1 µs bins of the lateness too (to take differences between reads)."""
+        with self._lock:
+            if self._closed:
+                return None
+            late = self._tm.field("late_hist").copy()     # counters: a torn read is harmless
+            comp = self._tm.field("compute_hist").copy()
+        out = {"ticks": int(late.sum()), "lateness_us": hist_stats(late),
+               "compute_us": hist_stats(comp)}
+        if histogram:
+            nz = np.flatnonzero(late)
+            out["lateness_hist"] = {int(i): int(late[i]) for i in nz}
+        return out
+
     def close(self) -> None:
         with self._lock:
             if self._closed:
                 return
             self._closed = True
             self._sbuf = self._vbuf = None
-            for blk in (self._st, self._vi):
+            for blk in (self._st, self._vi, self._tm):
                 with contextlib.suppress(Exception):
                     blk.close()

@@ -4,6 +4,7 @@ from fastapi import APIRouter
 
 from cellctl.api.auth import READ, need
 from cellctl.api.context import Cell, CellDep
+from cellctl.api.errors import ApiError
 
 router = APIRouter(tags=["status"], dependencies=[need(READ)])
 
@@ -19,6 +20,15 @@ def status(c: CellDep):
 @router.get("/counters", summary="cables done and rejected, regrasps, realigns, OEE")
 def counters(c: CellDep):
     return counters_of(c)
+
+
+@router.get("/diagnostics/loop", summary="the control loop's lateness and compute time")
+def loop_timing(c: CellDep, histogram: bool = False):
+    view = c.supervisor.view
+    t = view.timing(histogram) if view is not None else None
+    if t is None:
+        raise ApiError(503, "not_ready", "the control loop is not running")
+    return t
 
 
 def counters_of(c: Cell) -> dict:

@@ -1,0 +1,213 @@
+"""`cellctl bench service`: the whole service as it runs on the line — `cellctl run` on
+the simulated cell with rendered vision, an MES order of N cables, the soldering
+hand-off answered at once — measured from outside, as the line sees it:
+
+- cables per hour over the order (first cable in → last cable out) and its outcomes;
+- REST latency under a fixed request rate from a second process (rest_load.py), in
+  alternate windows with and without that load;
+- the control loop's wake-up lateness in the same windows (its 1 µs histograms, read
+  over REST at each window's edges), so the load's effect on the loop is seen in the
+  same run;
+- Zenoh `state`: how long after the tick it describes a subscriber in this process
+  has it (the sample carries the tick's CLOCK_MONOTONIC time).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import secrets
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from cellctl.runtime.channels import HIST_BINS
+from cellctl.runtime.histogram import hist_stats
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _hist(d: dict) -> np.ndarray:
+    h = np.zeros(HIST_BINS)
+    for k, v in d["lateness_hist"].items():
+        h[int(k)] = v
+    return h
+
+
+def _pct(a, qs=(50, 99)) -> dict:
+    if len(a) == 0:
+        return {f"p{q}": None for q in qs}
+    return {f"p{q}": round(float(np.percentile(a, q)), 3) for q in qs}
+
+
+class _StateLatency:
+    def __init__(self, endpoint: str, key: str):
+        import zenoh
+
+        conf = zenoh.Config()
+        conf.insert_json5("mode", '"peer"')
+        conf.insert_json5("listen/endpoints", "[]")
+        conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        conf.insert_json5("scouting/gossip/enabled", "false")
+        self.samples_ms: list[float] = []
+        self.transport_ms: list[float] = []
+        self.session = zenoh.open(conf)
+        self.sub = self.session.declare_subscriber(key, self._on)
+
+    def _on(self, sample) -> None:
+        now = time.monotonic()
+        d = json.loads(sample.payload.to_string())
+        self.samples_ms.append((now - d["wall_mono_s"]) * 1e3)
+        self.transport_ms.append((now - d["sampled_mono_s"]) * 1e3)
+
+    def close(self) -> None:
+        self.sub.undeclare()
+        self.session.close()
+
+
+def run(config_path: str, cables: int = 200, rate_hz: float = 200.0, window_s: float = 30.0,
+        first_seed: int = 1) -> dict:
+    import httpx
+
+    token = secrets.token_urlsafe(24)
+    api, zport = _free_port(), _free_port()
+    env = {k: v for k, v in os.environ.items() if not k.startswith("CELLCTL__")}
+    env.update({"CELLCTL__API__PORT": str(api),
+                "CELLCTL__ZENOH__LISTEN": f'["tcp/127.0.0.1:{zport}"]',
+                "CELLCTL__PRODUCTION__SIMULATED_SOLDER_S": "0",
+                "CELLCTL__API__TOKENS__MES": token})
+    url = f"http://127.0.0.1:{api}/api/v1"
+    with tempfile.TemporaryDirectory() as tmp:
+        err = open(Path(tmp) / "stderr.txt", "w")  # noqa: SIM115 (closed below)
+        proc = subprocess.Popen([sys.executable, "-m", "cellctl.cli", "run", "--config",
+                                 config_path, "--data-dir", str(Path(tmp) / "data"),
+                                 "--first-seed", str(first_seed)], env=env,
+                                stdout=subprocess.DEVNULL, stderr=err)
+        zl = None
+        try:
+            c = httpx.Client(base_url=url, headers={"Authorization": f"Bearer {token}"},
+                             timeout=10.0)
+            _wait_ready(c, proc)
+            zl = _StateLatency(f"tcp/127.0.0.1:{zport}", "cellctl/*/*/state")
+            time.sleep(2.0)                                  # the subscriber has met the cell
+            r = c.post("/production/start", json={"order_id": "bench", "count": cables})
+            if r.status_code != 202:
+                raise RuntimeError(f"bench service: the order was refused: {r.text}")
+            windows = _alternate(c, url, token, rate_hz, window_s)
+            _, items = _all_cycles(c)
+            c.close()
+        finally:
+            if zl is not None:
+                zl.close()
+            proc.send_signal(signal.SIGTERM)
+            proc.wait(30)
+            err.close()
+    return _summary(cables, items, windows, zl.samples_ms if zl else [],
+                    zl.transport_ms if zl else [], rate_hz)
+
+
+def _wait_ready(c, proc, timeout_s: float = 120.0) -> None:
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout_s:
+        if proc.poll() is not None:
+            raise RuntimeError("bench service: the service exited while starting")
+        try:
+            if c.get("/ready").status_code == 200:
+                return
+        except Exception:  # not listening yet
+            pass
+        time.sleep(0.1)
+    raise RuntimeError("bench service: the service did not become ready")
+
+
+def _alternate(c, url: str, token: str, rate_hz: float, window_s: float) -> dict:
+    """Windows with and without REST load until the order is done."""
+    out = {"load": {"hist": np.zeros(HIST_BINS), "lat": [], "rate": [], "errors": 0},
+           "idle": {"hist": np.zeros(HIST_BINS)}}
+    loaded = True
+    while c.get("/status").json()["order"] is not None:
+        h0 = _hist(c.get("/diagnostics/loop", params={"histogram": True}).json())
+        if loaded:
+            r = subprocess.run([sys.executable, "-m", "cellctl.bench.rest_load", url, token,
+                                str(rate_hz), str(window_s)], capture_output=True, text=True,
+                               timeout=window_s * 3 + 30, check=True)
+            res = json.loads(r.stdout)
+            w = out["load"]
+            w["lat"] += res["latency_ms"]
+            w["rate"].append(res["rate_hz"])
+            w["errors"] += res["errors"]
+        else:
+            t_end = time.monotonic() + window_s
+            while time.monotonic() < t_end and c.get("/status").json()["order"] is not None:
+                time.sleep(0.5)
+        h1 = _hist(c.get("/diagnostics/loop", params={"histogram": True}).json())
+        out["load" if loaded else "idle"]["hist"] += h1 - h0
+        loaded = not loaded
+    return out
+
+
+def _all_cycles(c) -> tuple[int, list[dict]]:
+    items: list[dict] = []
+    while True:
+        page = c.get("/cycles", params={"limit": 1000, "offset": len(items)}).json()
+        items += page["items"]
+        if len(items) >= page["total"] or not page["items"]:
+            return page["total"], items
+
+
+def _summary(cables: int, items: list[dict], w: dict, zenoh_ms: list[float],
+             transport_ms: list[float], rate_hz: float) -> dict:
+    outcomes = {k: sum(i["outcome"] == k for i in items) for k in ("soldered", "rejected",
+                                                                    "aborted")}
+    span = (items[-1]["finished_unix"] - items[0]["started_unix"]) if items else float("nan")
+    ct = [i["cycle_time_s"] for i in items]
+    load = w["load"]
+    return {
+        "bench": "service", "cables": len(items), "ordered": cables, "outcomes": outcomes,
+        "cables_per_hour": round(len(items) / span * 3600, 1) if items else None,
+        "cycle_time_s": {k: round(v, 3) for k, v in _pct(ct, (50, 95)).items()} if ct else None,
+        "rest": {"target_rate_hz": rate_hz,
+                 "rate_hz": round(float(np.median(load["rate"])), 1) if load["rate"] else None,
+                 "requests": len(load["lat"]), "errors": load["errors"],
+                 "latency_ms": _pct(load["lat"], (50, 99, 99.9))},
+        "loop_lateness": {"with_rest_load": hist_stats(load["hist"]),
+                          "without": hist_stats(w["idle"]["hist"])},
+        "zenoh_state_ms": {**_pct(zenoh_ms, (50, 99)), "samples": len(zenoh_ms),
+                           "from_sampling": _pct(transport_ms, (50, 99))},
+    }
+
+
+def render(res: dict) -> str:
+    r, z, lo = res["rest"], res["zenoh_state_ms"], res["loop_lateness"]
+
+    def late(d):
+        return (f"p50 {d['p50_us']} µs  p99 {d['p99_us']} µs  p99.9 {d['p999_us']} µs  "
+                f"max {d['max_us']} µs  late>1ms {d['late']}")
+    return "\n".join([
+        f"service: {res['cables']} cables ({res['outcomes']}), "
+        f"{res['cables_per_hour']} cables/h, cycle median {res['cycle_time_s']['p50']} s "
+        f"p95 {res['cycle_time_s']['p95']} s",
+        f"REST at {r['rate_hz']} req/s ({r['requests']} requests, {r['errors']} errors): "
+        f"p50 {r['latency_ms']['p50']} ms  p99 {r['latency_ms']['p99']} ms  "
+        f"p99.9 {r['latency_ms']['p99.9']} ms",
+        f"loop with REST load:    {late(lo['with_rest_load'])}",
+        f"loop without REST load: {late(lo['without'])}",
+        f"Zenoh state, tick → subscriber: p50 {z['p50']} ms  p99 {z['p99']} ms "
+        f"({z['samples']} samples); sampled → subscriber: p50 {z['from_sampling']['p50']} ms "
+        f"p99 {z['from_sampling']['p99']} ms",
+    ])
+
+
+__all__ = ["render", "run"]
