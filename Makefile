@@ -12,9 +12,13 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet -e '.[test]'
 	touch $(STAMP)
 
-# The cell service on the embedded simulated cell, until Ctrl-C (a controlled stop).
+# The cell service on the embedded simulated cell, until Ctrl-C (a controlled stop):
+# REST on 127.0.0.1:8080 (/docs), Zenoh on tcp/127.0.0.1:7447. The API tokens are in
+# cellctl-data/tokens (written once, mode 600; docs/service.md).
 run: $(STAMP)
-	$(VENV)/bin/cellctl run
+	@$(VENV)/bin/cellctl tokens cellctl-data/tokens --keep
+	@echo "cellctl: REST on http://127.0.0.1:8080/docs, tokens in cellctl-data/tokens"
+	$(VENV)/bin/cellctl run --tokens-file cellctl-data/tokens
 
 test: $(STAMP)
 	$(VENV)/bin/ruff check .

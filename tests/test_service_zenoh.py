@@ -110,3 +110,16 @@ def test_events_and_cycles_are_published_as_they_happen(cells):
     assert kinds.count("seated") >= 4 and "grasped" in kinds and "home" in kinds
     assert len(cycles) == 1 and cycles[0]["order_id"] == "ZE"
     assert cycles[0]["outcome"] == "soldered" and cycles[0]["schema"] == 1
+
+
+def test_line_network_example_configs_parse():
+    """The documented router (TLS, ACL) and cell configs are valid Zenoh configs (its
+    parser refuses unknown keys)."""
+    from service_util import ROOT
+
+    router = zenoh.Config.from_file(str(ROOT / "deploy" / "zenoh" / "zenohd.json5"))
+    acl = json.loads(router.get_json("access_control"))
+    assert acl["enabled"] and acl["default_permission"] == "deny"
+    cell = zenoh.Config.from_file(str(ROOT / "deploy" / "zenoh" / "cell.json5"))
+    assert json.loads(cell.get_json("mode")) == "client"
+    assert json.loads(cell.get_json("scouting/multicast/enabled")) is False
