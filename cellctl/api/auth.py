@@ -12,8 +12,10 @@ import ipaddress
 import os
 import stat
 from pathlib import Path
+from typing import Annotated
 
 from fastapi import Depends, Request
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 from cellctl.api.errors import ApiError
 from cellctl.errors import CellctlError
@@ -101,13 +103,11 @@ class Authenticator:
                 role = r
         return role
 
-    def check(self, request: Request, allowed: frozenset[str]) -> str:
+    def check(self, presented: str | None, allowed: frozenset[str]) -> str:
         """The caller's role, or 401 (no or unknown token) / 403 (a role not allowed)."""
-        header = request.headers.get("authorization", "")
-        scheme, _, presented = header.partition(" ")
         if allowed is READ and not self.configured:
             return "anonymous"          # loopback only (the server refuses otherwise)
-        if scheme.lower() != "bearer" or not presented:
+        if not presented:
             raise ApiError(401, "unauthorized", "a bearer token is required "
                            "(Authorization: Bearer <token>)")
         role = self.role_of(presented.strip())
@@ -119,8 +119,15 @@ class Authenticator:
         return role
 
 
+# In the OpenAPI document as a bearer scheme: /docs gets its "Authorize" button.
+_bearer = HTTPBearer(auto_error=False, description="a token of role mes, solder, operator "
+                     "or viewer")
+
+
 def need(allowed: frozenset[str]):
     """A route dependency: the caller must hold one of `allowed`."""
-    def dependency(request: Request) -> str:
-        return request.app.state.cell.auth.check(request, allowed)
+    def dependency(request: Request,
+                   cred: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
+                   ) -> str:
+        return request.app.state.cell.auth.check(cred.credentials if cred else None, allowed)
     return Depends(dependency)
