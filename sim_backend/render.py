@@ -71,6 +71,27 @@ class FrameTruth:
     tool_px: np.ndarray        # (2,)
 
 
+_NOISE_BANKS: dict[tuple, list] = {}
+
+
+def _noise_bank(shape: tuple, noise_dn: float) -> list:
+    """Six noise fields, one chosen at random per frame, each kept as its positive and
+    negative parts so that OpenCV's saturating add/subtract apply it (Gaussian noise for
+    a whole frame each time would cost more than the rest of the frame). Drawn once per
+    process from a fixed seed and shared by every cable's renderer: building them took
+    most of the ~160 ms a new cable's scene cost between two cables."""
+    key = (shape, round(noise_dn, 6))
+    bank = _NOISE_BANKS.get(key)
+    if bank is None:
+        rng = np.random.default_rng([0x5EED, int(noise_dn * 1000)])
+        bank = []
+        for _ in range(6 if noise_dn > 0 else 0):
+            z = np.clip(np.round(rng.normal(0, noise_dn, shape)), -40, 40)
+            bank.append((np.maximum(z, 0).astype(np.uint8), np.maximum(-z, 0).astype(np.uint8)))
+        _NOISE_BANKS[key] = bank
+    return bank
+
+
 class CameraRenderer:
     GRIPPER_RADIUS_M = 0.0022     # jaws + quill as seen from above
     JAW_HALF_M = (0.0018, 0.0006)
@@ -103,16 +124,7 @@ class CameraRenderer:
         if self.pattern.startswith("Bayer"):
             raw = mosaic(raw, self.pattern)
         self._static_raw = raw
-        n = max(0.0, lighting.noise_dn)
-        shape = raw.shape
-        # A bank of noise fields drawn once, one chosen at random per frame, each kept as
-        # its positive and negative parts so that OpenCV's saturating add/subtract apply
-        # it: Gaussian noise for a whole frame each time would cost more than the rest.
-        self._noise = []
-        for _ in range(6 if n > 0 else 0):
-            z = np.clip(np.round(self.rng.normal(0, n, shape)), -40, 40)
-            self._noise.append((np.maximum(z, 0).astype(np.uint8),
-                                np.maximum(-z, 0).astype(np.uint8)))
+        self._noise = _noise_bank(raw.shape, max(0.0, lighting.noise_dn))
 
     def _proj(self, xy) -> np.ndarray:
         pts = np.column_stack([np.asarray(xy, float), np.full(len(xy), self.layout.z_m)])

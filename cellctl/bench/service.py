@@ -14,6 +14,7 @@ hand-off answered at once — measured from outside, as the line sees it:
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import secrets
@@ -134,11 +135,13 @@ def _wait_ready(c, proc, timeout_s: float = 120.0) -> None:
 
 def _alternate(c, url: str, token: str, rate_hz: float, window_s: float) -> dict:
     """Windows with and without REST load until the order is done."""
-    out = {"load": {"hist": np.zeros(HIST_BINS), "lat": [], "rate": [], "errors": 0},
-           "idle": {"hist": np.zeros(HIST_BINS)}}
+    out = {"load": {"hist": np.zeros(HIST_BINS), "lat": [], "rate": [], "errors": 0,
+                    "spans": []},
+           "idle": {"hist": np.zeros(HIST_BINS), "spans": []}}
     loaded = True
     while c.get("/status").json()["order"] is not None:
         h0 = _hist(c.get("/diagnostics/loop", params={"histogram": True}).json())
+        t_start = time.time()
         if loaded:
             r = subprocess.run([sys.executable, "-m", "cellctl.bench.rest_load", url, token,
                                 str(rate_hz), str(window_s)], capture_output=True, text=True,
@@ -154,6 +157,7 @@ def _alternate(c, url: str, token: str, rate_hz: float, window_s: float) -> dict
                 time.sleep(0.5)
         h1 = _hist(c.get("/diagnostics/loop", params={"histogram": True}).json())
         out["load" if loaded else "idle"]["hist"] += h1 - h0
+        out["load" if loaded else "idle"]["spans"].append((t_start, time.time()))
         loaded = not loaded
     return out
 
@@ -174,10 +178,18 @@ def _summary(cables: int, items: list[dict], w: dict, zenoh_ms: list[float],
     span = (items[-1]["finished_unix"] - items[0]["started_unix"]) if items else float("nan")
     ct = [i["cycle_time_s"] for i in items]
     load = w["load"]
+    gaps = [b["started_unix"] - a["finished_unix"] for a, b in itertools.pairwise(items)]
     return {
         "bench": "service", "cables": len(items), "ordered": cables, "outcomes": outcomes,
         "cables_per_hour": round(len(items) / span * 3600, 1) if items else None,
-        "cycle_time_s": {k: round(v, 3) for k, v in _pct(ct, (50, 95)).items()} if ct else None,
+        "cycle_time_s": {**{k: round(v, 3) for k, v in _pct(ct, (50, 95)).items()},
+                         "mean": round(float(np.mean(ct)), 3)} if ct else None,
+        "between_cables_s": _pct(gaps, (50, 99)),
+        "cables_per_hour_by_window": {k: _rate_in(items, w[k]["spans"])
+                                      for k in ("load", "idle")},
+        "not_soldered": [{"cable_id": i["cable_id"], "seed": i["seed"], "outcome": i["outcome"],
+                          "reason": i["reason"], "cycle_time_s": round(i["cycle_time_s"], 2)}
+                         for i in items if i["outcome"] != "soldered"],
         "rest": {"target_rate_hz": rate_hz,
                  "rate_hz": round(float(np.median(load["rate"])), 1) if load["rate"] else None,
                  "requests": len(load["lat"]), "errors": load["errors"],
@@ -189,6 +201,13 @@ def _summary(cables: int, items: list[dict], w: dict, zenoh_ms: list[float],
     }
 
 
+def _rate_in(items: list[dict], spans: list[tuple[float, float]]) -> float | None:
+    """Cables per hour over the windows of one kind, by each cable's finish time."""
+    total = sum(b - a for a, b in spans)
+    n = sum(any(a <= i["finished_unix"] < b for a, b in spans) for i in items)
+    return round(n / total * 3600, 1) if total > 0 else None
+
+
 def render(res: dict) -> str:
     r, z, lo = res["rest"], res["zenoh_state_ms"], res["loop_lateness"]
 
@@ -198,7 +217,12 @@ def render(res: dict) -> str:
     return "\n".join([
         f"service: {res['cables']} cables ({res['outcomes']}), "
         f"{res['cables_per_hour']} cables/h, cycle median {res['cycle_time_s']['p50']} s "
-        f"p95 {res['cycle_time_s']['p95']} s",
+        f"p95 {res['cycle_time_s']['p95']} s mean {res['cycle_time_s']['mean']} s; between "
+        f"cables p50 {res['between_cables_s']['p50']} s; cables/h in windows with REST "
+        f"load {res['cables_per_hour_by_window']['load']}, without "
+        f"{res['cables_per_hour_by_window']['idle']}",
+        *[f"  not soldered: cable {x['cable_id']} (seed {x['seed']}): {x['outcome']} "
+          f"{x['reason']} after {x['cycle_time_s']} s" for x in res["not_soldered"]],
         f"REST at {r['rate_hz']} req/s ({r['requests']} requests, {r['errors']} errors): "
         f"p50 {r['latency_ms']['p50']} ms  p99 {r['latency_ms']['p99']} ms  "
         f"p99.9 {r['latency_ms']['p99.9']} ms",
