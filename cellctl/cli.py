@@ -271,8 +271,8 @@ def build_parser() -> argparse.ArgumentParser:
                          "load, the loop's lateness, Zenoh latency")
     bs.add_argument("--cables", type=_count(1, 100_000), default=200,
                     help="cables in the order (1..100000)")
-    bs.add_argument("--rate", type=_seconds(1.0, 5000.0), default=200.0,
-                    help="REST requests per second from the second process")
+    bs.add_argument("--rate", type=_seconds(0.0, 5000.0), default=200.0,
+                    help="REST requests per second from the second process (0: none)")
     bs.add_argument("--window-s", type=_seconds(2.0, 600.0), default=30.0,
                     help="length of each window with and without REST load")
     b.set_defaults(func=_cmd_bench)

@@ -447,6 +447,15 @@ class CellSupervisor:
 
     # ---- the production cycle ---------------------------------------------------------
     def _step(self) -> None:
+        """One poll's worth of the cycle; states that need no waiting follow each other
+        within the poll (release → next cable costs no poll periods)."""
+        for _ in range(4):
+            before = self.state
+            self._step_once()
+            if self.state is before:
+                return
+
+    def _step_once(self) -> None:
         s = self.state
         self.avail.tick(self.order is not None, s in (CellState.FAULT, CellState.STOPPED,
                                                      CellState.STOPPING))

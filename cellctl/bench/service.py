@@ -138,7 +138,7 @@ def _alternate(c, url: str, token: str, rate_hz: float, window_s: float) -> dict
     out = {"load": {"hist": np.zeros(HIST_BINS), "lat": [], "rate": [], "errors": 0,
                     "spans": []},
            "idle": {"hist": np.zeros(HIST_BINS), "spans": []}}
-    loaded = True
+    loaded = rate_hz > 0          # --rate 0: production alone, no REST load at all
     while c.get("/status").json()["order"] is not None:
         h0 = _hist(c.get("/diagnostics/loop", params={"histogram": True}).json())
         t_start = time.time()
@@ -158,7 +158,7 @@ def _alternate(c, url: str, token: str, rate_hz: float, window_s: float) -> dict
         h1 = _hist(c.get("/diagnostics/loop", params={"histogram": True}).json())
         out["load" if loaded else "idle"]["hist"] += h1 - h0
         out["load" if loaded else "idle"]["spans"].append((t_start, time.time()))
-        loaded = not loaded
+        loaded = not loaded and rate_hz > 0
     return out
 
 

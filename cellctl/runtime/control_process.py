@@ -180,7 +180,9 @@ class ControlProcess:
         book.max_tau = [0.0, 0.0, 0.0]
         self.wires.cable_id = float(book.cable_id)
         if self.simulated:
-            # the simulated conveyor: a new world, time from 0, the camera on it
+            # the simulated conveyor: a new world, time from 0, the camera on it; the
+            # vision process is told first, so it builds its scene while the world loads
+            self._announce_cable()
             self.cell.load(seed)
             self.loop.sup.hold_here(self._q())
             self.t = 0.0
@@ -189,6 +191,16 @@ class ControlProcess:
             self._wait_vision_on_cable()
         book.t_start = self.t
         self.loop.begin_cable(self.t)
+
+    def _announce_cable(self) -> None:
+        """The next cable's id and seed in the world block, its frame -1: not a view of
+        the world yet (the vision process renders nothing from it)."""
+        blk, lay = self.ch.world, self.ch.world.layout
+        blk.begin()
+        for name, v in (("cable_id", self.book.cable_id), ("seed", self.book.seed),
+                        ("frame", -1.0)):
+            blk.data[lay.offset(name)] = float(v)
+        blk.end()
 
     def _wait_vision_on_cable(self, timeout_s: float = 10.0) -> None:
         """The simulated conveyor has indexed when the camera sees the new cable: wait

@@ -248,6 +248,8 @@ class VisionProcess:
                 cid = int(self._wv("cable_id")[0])
                 if cid != self.cable_id:
                     self._new_cable(cid, int(self._wv("seed")[0]))
+                if self._wv("frame")[0] < 0:
+                    continue          # a cable announced, its world not loaded yet
                 self.view.update(self._wv("t_s")[0], self._wv("tool_px"),
                                  self._wv("gripper_closed")[0] > 0.5, self._wv("points_m"),
                                  self._wv("tips_px"))
