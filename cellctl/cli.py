@@ -336,7 +336,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--tokens-file", default=None,
                    help="API tokens, `role=token` lines (default: the config's api.tokens_file)")
     r.add_argument("--host", default=None, help="REST bind address (default: the config's)")
-    r.add_argument("--port", type=int, default=None, help="REST port (default: the config's)")
+    r.add_argument("--port", type=_count(1, 65535), default=None,
+                   help="REST port (default: the config's)")
     r.set_defaults(func=_cmd_run)
 
     t = sub.add_parser("tokens", help="write a new API tokens file (a random token per role)")

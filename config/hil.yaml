@@ -82,12 +82,17 @@ drivers:
       channel: "ws://127.0.0.1:5400/"     # set per run by `cellctl sim --hil`
       bitrate: 1000000
       heartbeat_ms: 50                    # the drives' heartbeat (0x1017)
+      heartbeat_timeout_ms: 400           # ours on it (default 3 x 50 ms: a real bus)
       master_node_id: 127
       master_heartbeat_ms: 20             # ours, sent from the loop
       master_heartbeat_timeout_ms: 400    # the drives stop after this silence (0x1016:1);
       #                                     this VM stalls a vCPU up to ~100 ms
       stale_s: 0.25                       # the WebSocket link on loopback stalls at times
-      sync_period_s: 0.002                # 500 Hz SYNC: what the loopback WebSocket carries
+      # 250 Hz SYNC: on this 2-core machine, with the renderer, the detector and the
+      # emulated devices sharing the cores, the loopback WebSocket fell 50-100 ms behind
+      # at 500 Hz and a cable over HIL completed about one time in two; at 250 Hz, 9 in
+      # 10 and then, with the heartbeat timeout above, every one tried (docs/hil.md).
+      sync_period_s: 0.004
       axes:
         - {node_id: 1, eds: eds/cellctl_cia402_drive.eds, counts_per_rev: 131072,
            gear_ratio: 50, direction: 1, rated_torque_mnm: 320, max_torque_permille: 1000}

@@ -62,28 +62,28 @@ class WorldPlant:
 
 
 class HilCamera:
-    """Renders the world at each frame instant of its clock (in a thread, from a
-    snapshot taken in the SYNC handler) and publishes it after the camera's latency."""
+    """The camera: at each frame instant of the world's clock the SYNC handler takes a
+    snapshot of the geometry (a few hundred floats) and hands it to a render process,
+    which draws the frame and publishes it after the camera's latency. Rendering runs in
+    its own process so that it never holds this process' interpreter while CAN frames
+    wait: on two cores, a render thread here made the drives' answers tens of ms late."""
 
     def __init__(self, cfg: CellConfig, cell: SimCell, seed: int):
-        from sim_backend.render import CameraRenderer
-        from sim_backend.world_view import WorldView
+        import multiprocessing as mp
 
-        cam = cfg.camera
-        self.cfg = cfg
-        self.renderer = CameraRenderer(cfg, cell.recipe, cell.scenario.layout, seed=seed)
-        n = cell.world.n_wires
-        self.view = WorldView(n, cfg.sim.wire.segments + 1)
-        channels = 3 if cam.pixel_format == "BGR8" else 1
-        self.writer = ShmCameraWriter(cfg.hil.camera_shm, cam.width_px, cam.height_px,
-                                      channels)
-        self.period = 1.0 / cam.fps
+        self.period = 1.0 / cfg.camera.fps
         self.next_t = 0.0
-        self.frames = 0
-        self.q: queue.Queue = queue.Queue(maxsize=2)
-        self.stop = threading.Event()
-        self.thread = threading.Thread(target=self._run, name="hil-camera", daemon=True)
-        self.thread.start()
+        ctx = mp.get_context("spawn")         # a fresh interpreter: no threads carried over
+        self.q = ctx.Queue(maxsize=2)
+        self._frames = ctx.Value("q", 0)
+        self.proc = ctx.Process(target=_render_process, name="hil-camera", daemon=True,
+                                args=(cfg, cell.recipe, cell.scenario.layout, seed, self.q,
+                                      self._frames))
+        self.proc.start()
+
+    @property
+    def frames(self) -> int:
+        return int(self._frames.value)
 
     def on_step(self, world) -> None:
         """In the SYNC handler: at a frame instant, a snapshot of the geometry."""
@@ -96,25 +96,54 @@ class HilCamera:
         with contextlib.suppress(queue.Full):   # the renderer is behind: the frame is lost
             self.q.put_nowait(snap)
 
-    def _run(self) -> None:
-        lat = self.cfg.camera.latency_s
-        while not self.stop.is_set():
+    def close(self) -> None:
+        with contextlib.suppress(Exception):
+            self.q.put(None, timeout=0.5)
+        self.proc.join(2.0)
+        if self.proc.is_alive():
+            self.proc.terminate()
+            self.proc.join(1.0)
+
+
+def _render_process(cfg: CellConfig, recipe, layout, seed: int, q, frames) -> None:
+    """The HIL camera's process: snapshots in, frames into the shared-memory block."""
+    import signal as _signal
+
+    from sim_backend.render import CameraRenderer
+    from sim_backend.world_view import WorldView
+
+    _signal.signal(_signal.SIGINT, _signal.SIG_IGN)    # the server decides when to stop
+    cam = cfg.camera
+    renderer = CameraRenderer(cfg, recipe, layout, seed=seed)
+    view = WorldView(len(recipe.wires), cfg.sim.wire.segments + 1)
+    writer = ShmCameraWriter(cfg.hil.camera_shm, cam.width_px, cam.height_px,
+                             3 if cam.pixel_format == "BGR8" else 1)
+    lat = cam.latency_s
+    import os
+
+    parent = os.getppid()
+    try:
+        while True:
             try:
-                t_mono, t_world, tool, closed, pts, tips = self.q.get(timeout=0.1)
+                snap = q.get(timeout=0.5)
             except queue.Empty:
+                if os.getppid() != parent:
+                    return            # the server is gone (killed): so is its camera
                 continue
-            self.view.update(t_world, tool, closed, pts, tips)
-            frame = self.renderer.render(self.view, t_world)
+            if snap is None:
+                return
+            t_mono, t_world, tool, closed, pts, tips = snap
+            view.update(t_world, tool, closed, pts, tips)
+            frame = renderer.render(view, t_world)
             wait = t_mono + lat - time.monotonic()
             if wait > 0:
                 time.sleep(wait)
-            self.frames += 1
-            self.writer.write(frame.image, t_mono, self.frames, frame.pixel_format)
-
-    def close(self) -> None:
-        self.stop.set()
-        self.thread.join(1.0)
-        self.writer.close()
+            with frames.get_lock():
+                frames.value += 1
+                n = frames.value
+            writer.write(frame.image, t_mono, n, frame.pixel_format)
+    finally:
+        writer.close()
 
 
 def _remote_server_class():

@@ -79,6 +79,9 @@ def cellctl(*args, cwd=None, timeout=30):
     (["calibrate", "intrinsics", "a.png", "--square-mm", "0", "-o", "x.yaml"], "--square-mm"),
     (["sim", "exp1", "--plot", "/nonexistent/x.png"], "--plot /nonexistent/x.png: no folder"),
     (["sim", "exp1", "--record", "/"], "--record /: is a folder"),
+    (["run", "--port", "99999"], "--port: 99999 is outside"),
+    (["run", "--cables", "0"], "--cables must be at least 1"),
+    (["bench", "service", "--rate", "-1"], "--rate"),
 ])
 def test_command_line_errors_name_the_option_and_exit_2(args, says):
     t0 = time.monotonic()
@@ -229,3 +232,22 @@ def test_every_option_has_help_text():
 
     walk(build_parser(), ["cellctl"])
     assert missing == []
+
+
+@pytest.mark.parametrize("text, mode, says", [
+    ("mes=0123456789abcdefgh\n", 0o644, "readable by others (chmod 600"),
+    ("boss=0123456789abcdefgh\n", 0o600, "line 1: expected role=token"),
+    ("mes=short\n", 0o600, "line 1: the mes token is shorter than 16 characters"),
+    ("", 0o600, None),
+])
+def test_a_bad_tokens_file_is_named_before_anything_starts(tmp_path, text, mode, says):
+    f = tmp_path / "tokens"
+    f.write_text(text)
+    f.chmod(mode)
+    if says is None:         # an empty file: no tokens, so no listening beyond loopback
+        r = cellctl("run", "--tokens-file", str(f), "--host", "0.0.0.0",
+                    "--data-dir", str(tmp_path))
+        assert r.returncode == 2 and "no API tokens configured" in r.stderr
+        return
+    r = cellctl("run", "--tokens-file", str(f), "--data-dir", str(tmp_path))
+    assert r.returncode == 1 and says in r.stderr and "Traceback" not in r.stderr

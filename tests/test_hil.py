@@ -105,3 +105,16 @@ def test_the_server_reports_the_worlds_events_at_exit(tmp_path):
     server.wait(10)
     ev = json.loads(events.read_text())
     assert ev["disturbance"].startswith("green pulled out") and ev["seated"] == [False] * 4
+
+
+def test_experiment_1_over_hil_succeeds():
+    """The paper's experiment 1 through the real cell's code path (canopen402, cia401,
+    the shm camera, the control and vision processes) against the HIL server: every
+    wire seated in R-W-G-B order, no fault, and the link's late cycles counted."""
+    r = hilrun.run("exp1", 0)
+    assert r["success"], (r["fault"], r["hil"])
+    assert r["aligned_order"] == ["red", "white", "green", "black"]
+    assert r["fault"] is None and r["hil"]["service_faults"] == []
+    assert r["hil"]["syncs"] > 500 and r["hil"]["frames"] > 100
+    assert r["hil"]["late_device_cycles"] is not None
+    json.dumps(r)                                  # the JSON of `cellctl sim --hil`
