@@ -75,7 +75,11 @@ class Telemetry:
         self._sup = None
         self._closed = False
         self.session = zenoh.open(zenoh_config(cfg))
-        self._pubs = {t: self.session.declare_publisher(f"{self.prefix}/{t}") for t in TOPICS}
+        # DROP (zenoh's default for put, said here): a congested link loses samples, it
+        # never makes the publisher wait
+        self._pubs = {t: self.session.declare_publisher(
+            f"{self.prefix}/{t}", congestion_control=zenoh.CongestionControl.DROP)
+            for t in TOPICS}
         self._queryables = [
             self.session.declare_queryable(f"{self.prefix}/status", self._on_status_query),
             self.session.declare_queryable(f"{self.prefix}/config", self._on_config_query),
@@ -120,8 +124,8 @@ class Telemetry:
             except queue.Empty:
                 continue
             try:
-                body = json.dumps({**base, **{k: _finite(v) for k, v in payload.items()}},
-                                  allow_nan=False)
+                body = json.dumps({**base, **{k: _finite(v) for k, v in payload.items()},
+                                   "put_mono_s": time.monotonic()}, allow_nan=False)
                 self._pubs[topic].put(body)
                 self.published[topic] += 1
             except Exception as e:  # a publishing error must not end telemetry

@@ -82,6 +82,8 @@ def test_two_cells_side_by_side_to_one_subscriber(cells):
         assert ticks == sorted(ticks)
         vision = window.get(f"cellctl/line1/{cell}/vision", [])
         assert vision and len(vision[-1][1]["wires"]) == 4
+        w = vision[-1][1]["wires"][0]
+        assert {"color", "visible", "confidence", "x", "y"} <= set(w) and 0 <= w["confidence"] <= 1
 
 
 def test_events_and_cycles_are_published_as_they_happen(cells):

@@ -64,6 +64,7 @@ class _StateLatency:
         conf.insert_json5("scouting/gossip/enabled", "false")
         self.samples_ms: list[float] = []
         self.transport_ms: list[float] = []
+        self.put_ms: list[float] = []
         self.session = zenoh.open(conf)
         self.sub = self.session.declare_subscriber(key, self._on)
 
@@ -72,6 +73,7 @@ class _StateLatency:
         d = json.loads(sample.payload.to_string())
         self.samples_ms.append((now - d["wall_mono_s"]) * 1e3)
         self.transport_ms.append((now - d["sampled_mono_s"]) * 1e3)
+        self.put_ms.append((now - d["put_mono_s"]) * 1e3)
 
     def close(self) -> None:
         self.sub.undeclare()
@@ -115,8 +117,10 @@ def run(config_path: str, cables: int = 200, rate_hz: float = 200.0, window_s: f
             proc.send_signal(signal.SIGTERM)
             proc.wait(30)
             err.close()
-    return _summary(cables, items, windows, zl.samples_ms if zl else [],
-                    zl.transport_ms if zl else [], rate_hz)
+    res = _summary(cables, items, windows, zl.samples_ms if zl else [],
+                   zl.transport_ms if zl else [], rate_hz)
+    res["zenoh_state_ms"]["from_put"] = _pct(zl.put_ms if zl else [], (50, 99))
+    return res
 
 
 def _wait_ready(c, proc, timeout_s: float = 120.0) -> None:
@@ -230,7 +234,8 @@ def render(res: dict) -> str:
         f"loop without REST load: {late(lo['without'])}",
         f"Zenoh state, tick → subscriber: p50 {z['p50']} ms  p99 {z['p99']} ms "
         f"({z['samples']} samples); sampled → subscriber: p50 {z['from_sampling']['p50']} ms "
-        f"p99 {z['from_sampling']['p99']} ms",
+        f"p99 {z['from_sampling']['p99']} ms; put → subscriber: p50 {z['from_put']['p50']} "
+        f"ms p99 {z['from_put']['p99']} ms",
     ])
 
 

@@ -85,6 +85,7 @@ def vision_layout(n_wires: int) -> Layout:
         ("frame", 1), ("t_capture", 1), ("cable_id", 1), ("heartbeat", 1), ("carrier", 1),
         ("offset", 2), ("offset_ok", 1), ("pos", 2 * n_wires), ("vel", 2 * n_wires),
         ("t_meas", n_wires), ("t_seen", n_wires), ("valid", n_wires),
+        ("confidence", n_wires),     # the detector's, of the newest frame (telemetry)
     ])
 
 

@@ -72,14 +72,16 @@ class RuntimeView:
             vel = self._get(lay, b, "vel")
             valid = self._get(lay, b, "valid")
             t_meas = self._get(lay, b, "t_meas")
+            conf = self._get(lay, b, "confidence")
             if not isinstance(valid, list):
-                pos, vel, valid, t_meas = [pos], [vel], [valid], [t_meas]
+                valid, t_meas, conf = [valid], [t_meas], [conf]
             wires = []
             for i, c in enumerate(self.colors):
                 seen = valid[i] > 0.5
                 x, y = pos[2 * i], pos[2 * i + 1]
                 finite = np.isfinite(x) and np.isfinite(y)
                 wires.append({"color": c, "visible": bool(seen and finite),
+                              "confidence": round(conf[i], 3),
                               "x": x if finite else None, "y": y if finite else None,
                               "vx_px_s": vel[2 * i] if np.isfinite(vel[2 * i]) else None,
                               "vy_px_s": vel[2 * i + 1] if np.isfinite(vel[2 * i + 1]) else None,

@@ -61,6 +61,7 @@ class VisionProcess:
         self._vel = [0.0] * (2 * self.n)
         self._tm = [0.0] * self.n
         self._ts = [0.0] * self.n
+        self._conf = [0.0] * self.n        # the detector's confidence per wire, newest frame
 
     def _wv(self, name: str) -> np.ndarray:
         off, size = self._w[name]
@@ -106,6 +107,7 @@ class VisionProcess:
             tips = self.detector.detect(frame.image, predicted=predicted,
                                         gripper_px=tuple(self._wv("gripper_px")),
                                         held=None if held < 0 else held)
+            self._conf = [t.confidence if t.visible else 0.0 for t in tips]
             seated = self._wv("seated") > 0.5
             known = self._wv("known") > 0.5
             strict = [bool(s or k) for s, k in zip(seated, known, strict=True)]
@@ -113,6 +115,7 @@ class VisionProcess:
         else:
             truth = self._wv("tips_px").reshape(self.n, 2)
             tips = truth + self.rng.normal(0.0, self.cfg.sim.camera_noise_px, truth.shape)
+            self._conf = [1.0 if math.isfinite(x) else 0.0 for x in tips[:, 0]]
         for f in self.faults:
             if f.active(t_cap):
                 if f.kind == "late":
@@ -150,7 +153,7 @@ class VisionProcess:
             valid[0] = 1.0
         fid = float(self.frames) if frame is None else frame
         vals = [fid, t_cap, float(self.cable_id), time.monotonic(), float(carrier), ox, oy, ok,
-                *pos, *self._vel, *self._tm, *self._ts, *valid]
+                *pos, *self._vel, *self._tm, *self._ts, *valid, *self._conf]
         self.ch.vision.put(0, vals)
 
     # ---- the loop -----------------------------------------------------------------
@@ -201,6 +204,7 @@ class VisionProcess:
         gx, gy = self._gripper_at(t_cap)
         tips = self.detector.detect(frame.image, predicted=predicted, gripper_px=(gx, gy),
                                     held=None if held < 0 else held)
+        self._conf = [t.confidence if t.visible else 0.0 for t in tips]
         strict = [bool(s or k) for s, k in zip(self._wv("seated") > 0.5,
                                                 self._wv("known") > 0.5, strict=True)]
         tips = measurements(tips, self.cfg.vision.min_confidence, strict)
