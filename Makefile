@@ -4,7 +4,7 @@ PYTHON  ?= python3
 PY      := $(VENV)/bin/python
 STAMP   := $(VENV)/.installed-stamp
 
-.PHONY: run test lint bench hil clean
+.PHONY: run test test-hil lint bench hil clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -31,6 +31,11 @@ hil: $(STAMP)
 	@$(PY) -m sim_backend serve --config config/hil.yaml --scenario exp1 & \
 	  srv=$$!; trap "kill $$srv 2>/dev/null" EXIT; sleep 3; \
 	  $(VENV)/bin/cellctl run --config config/hil.yaml --cables 1 --first-seed 0
+
+# Experiment 1 over HIL as a test: bound to the machine's timing (two cores shared by the
+# loop, the detector, the renderer and the emulated devices), so not part of `make test`.
+test-hil: $(STAMP)
+	CELLCTL_HIL_EXP1=1 $(PY) -m pytest -q tests/test_hil.py
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
