@@ -220,10 +220,10 @@ def sim_detector(cfg: CellConfig, recipe, renderer):
     from cellctl.vision.pipeline import WireDetector
 
     px_m = renderer.px_per_m
-    return WireDetector(ColorTable.from_recipe(recipe), cfg.camera.pixel_format,
-                        wire_width_px=2 * cfg.sim.wire.radius_m * px_m,
-                        gripper_radius_px=renderer.GRIPPER_RADIUS_M * px_m,
-                        sheath_px=cfg.sim.sheath_exit_px)
+    return WireDetector.from_config(cfg, recipe, colors=ColorTable.from_recipe(recipe),
+                                    wire_width_px=2 * cfg.sim.wire.radius_m * px_m,
+                                    gripper_radius_px=renderer.GRIPPER_RADIUS_M * px_m,
+                                    sheath_px=cfg.sim.sheath_exit_px)
 
 
 def main(args) -> int:

@@ -231,3 +231,18 @@ def test_estimator_goes_stale_and_follows_a_carried_wire():
             est.update(tc, [[400.0 + 1000.0 * tc + 5.0, 300.0]])
     pos, _ = est.predict(0.2)
     assert abs(pos[0][0] - (400.0 + 200.0 + 5.0)) < 1.5
+
+
+def test_from_config_is_the_one_construction_site(cfg):
+    """Sizes, first sheath guess, pixel format and lens model come from the config;
+    the device path once left the lens model and the tracking window out."""
+    from cellctl.vision.pipeline import WireDetector
+
+    recipe = cfg.load_recipe()
+    cam = cfg.camera.model_copy(update={"distortion": [-0.12, 0.03, 0.0, 0.0, 0.0]})
+    lensed = cfg.model_copy(update={
+        "camera": cam, "vision": cfg.vision.model_copy(update={"window_px": 96})})
+    det = WireDetector.from_config(lensed, recipe)
+    assert det.lens is not None and det.window == 96 and det.raw
+    plain = WireDetector.from_config(cfg, recipe, pixel_format="BGR8", wire_width_px=12.0)
+    assert plain.lens is None and not plain.raw and plain.r_bin == 3.0

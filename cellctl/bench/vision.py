@@ -46,10 +46,7 @@ def run(cfg: CellConfig, cables: int = 10, repeats: int = 5) -> dict:
     covered_conf, clear_low = [], 0
     by_light: dict[int, list] = {}
     for recipe, f, k_light in _frames(cfg, cables):
-        det = WireDetector(ColorTable.from_recipe(recipe), cfg.camera.pixel_format,
-                           wire_width_px=cfg.vision.wire_width_px,
-                           gripper_radius_px=cfg.vision.gripper_radius_px,
-                           sheath_px=cfg.vision.sheath_px)
+        det = WireDetector.from_config(cfg, recipe, colors=ColorTable.from_recipe(recipe))
         est = TipEstimator(len(recipe.wires), 1.0 / cfg.camera.fps)
         for _ in range(repeats):
             t0 = time.perf_counter()

@@ -17,7 +17,6 @@ import math
 import signal
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -160,20 +159,15 @@ class VisionProcess:
     # ---- a camera of the devices (HIL, a real cell) ---------------------------------
     def _open_camera(self) -> None:
         from cellctl.runtime.control_process import make_driver
-        from cellctl.vision.colors import ColorTable
         from cellctl.vision.pipeline import WireDetector
 
         cfg = self.cfg
         self.camera = make_driver("camera", cfg.drivers.camera, cfg.source_dir)
         self.camera.configure()
         self.camera.activate()
-        v = cfg.vision
-        colors = (ColorTable.load(str(Path(cfg.source_dir) / v.colors_file), self.recipe)
-                  if v.colors_file else ColorTable.from_recipe(self.recipe))
-        self.detector = WireDetector(colors, cfg.camera.pixel_format,
-                                     wire_width_px=v.wire_width_px,
-                                     gripper_radius_px=v.gripper_radius_px,
-                                     sheath_px=tuple(v.sheath_px))
+        # the config's sizes, colours and lens model (before, this path left the lens
+        # model and the tracking window out)
+        self.detector = WireDetector.from_config(cfg, self.recipe)
         self._last_frame_id = -1
 
     def _gripper_at(self, t: float) -> tuple[float, float]:

@@ -13,7 +13,6 @@ import numpy as np
 from cellctl.config import CellConfig, Recipe, load_config
 from cellctl.vision.bayer import ImageFormatError, pattern_name
 from cellctl.vision.colors import ColorTable, ColorTableError
-from cellctl.vision.lens import LensModel
 from cellctl.vision.pipeline import WireDetector
 
 
@@ -61,10 +60,7 @@ def make_detector(cfg: CellConfig, recipe: Recipe, colors_file: str | None,
     else:
         colors = ColorTable.from_recipe(recipe)
     fmt = pattern_name(bayer) if bayer else "BGR8"
-    v = cfg.vision
-    return WireDetector(colors, fmt, wire_width_px=v.wire_width_px, window_px=v.window_px,
-                        gripper_radius_px=v.gripper_radius_px, sheath_px=v.sheath_px,
-                        lens=LensModel.from_config(cfg.camera))
+    return WireDetector.from_config(cfg, recipe, colors=colors, pixel_format=fmt)
 
 
 def cmd_detect(args) -> int:

@@ -77,6 +77,25 @@ class WireDetector:
         self.timing_ms: dict[str, float] = {}
 
     # ---- public -------------------------------------------------------------------
+
+    @classmethod
+    def from_config(cls, cfg, recipe, colors: ColorTable | None = None,
+                    pixel_format: str | None = None, **overrides) -> WireDetector:
+        """The detector of a cell: the `vision` section's sizes and first sheath guess,
+        the camera's pixel format and lens model, and the taught colours of
+        `vision.colors_file` (relative to the config's folder), else the recipe's. The one
+        construction site; `colors`, `pixel_format` and `overrides` (the simulated
+        camera's true sizes) replace what the config says."""
+        from pathlib import Path
+
+        v = cfg.vision
+        if colors is None:
+            colors = (ColorTable.load(Path(cfg.source_dir) / v.colors_file, recipe)
+                      if v.colors_file else ColorTable.from_recipe(recipe))
+        opts = {"wire_width_px": v.wire_width_px, "window_px": v.window_px,
+                "gripper_radius_px": v.gripper_radius_px, "sheath_px": tuple(v.sheath_px),
+                "lens": LensModel.from_config(cfg.camera), **overrides}
+        return cls(colors, pixel_format or cfg.camera.pixel_format, **opts)
     def detect(self, image: np.ndarray, predicted=None, gripper_px=None,
                held: int | None = None) -> list[WireTip]:
         """Tips of every recipe wire in one full-resolution frame.
