@@ -289,6 +289,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the images are single-channel raw Bayer (GenICam pattern name)")
     d.add_argument("--json", action="store_true",
                    help="one JSON object per image (docs/design.md 3.3)")
+    d.add_argument("--tool-px", default=None, metavar="X,Y[,closed]",
+                   help="the gripper is in view at this image point: masked as the loop "
+                   "masks it (a wire under open jaws is not visible); `closed`: the jaws are "
+                   "shut on the wire whose end lies nearest, reported at the grasp point")
     d.set_defaults(func=lambda a: _vision("cmd_detect", a))
     t = vsub.add_parser("teach", help="teach wire colours from points an operator clicked")
     t.add_argument("image", metavar="IMAGE", help="one frame of the batch's cable")

@@ -67,3 +67,25 @@ def test_teach_then_detect_with_the_taught_colours(images, root, tmp_path):
     bad = cli("teach", str(d / "raw.png"), "--bayer", "BG", "--recipe", "usb4",
               "--at", "red=10", "-o", str(out), cwd=root)
     assert bad.returncode == 1 and "expected COLOR=X,Y" in bad.stderr
+
+
+def test_detect_with_the_gripper_in_view(images, root):
+    """--tool-px masks the gripper as the loop does: open jaws over the red wire's end
+    hide it; shut jaws hold it and report it at the grasp point; the others unchanged."""
+    d, truth, recipe = images
+    u, v = truth[0]
+    raw = ["--json", "--bayer", "BG", str(d / "raw.png")]
+    free = json.loads(cli("detect", *raw, cwd=root).stdout)["wires"]
+    r = cli("detect", "--tool-px", f"{u:.1f},{v:.1f}", *raw, cwd=root)
+    assert r.returncode == 0, r.stderr
+    open_ = json.loads(r.stdout)["wires"]
+    assert not open_[0]["visible"]
+    r = cli("detect", "--tool-px", f"{u:.1f},{v:.1f},closed", *raw, cwd=root)
+    held = json.loads(r.stdout)["wires"]
+    assert held[0]["visible"] and np.hypot(held[0]["x"] - u, held[0]["y"] - v) < 6.0
+    far = [i for i in range(1, len(recipe.colors))
+           if np.hypot(truth[i][0] - u, truth[i][1] - v) > 150]
+    for i in far:
+        assert open_[i]["visible"] and abs(open_[i]["x"] - free[i]["x"]) < 1.0
+    bad = cli("detect", "--tool-px", "1,2,3", *raw, cwd=root)
+    assert bad.returncode == 2 and "--tool-px '1,2,3': expected X,Y or X,Y,closed" in bad.stderr

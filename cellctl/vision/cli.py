@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -71,13 +72,18 @@ def cmd_detect(args) -> int:
     except (ColorTableError, ImageFormatError) as e:
         print(f"cellctl vision detect: {e}", file=sys.stderr)
         return 1
+    try:
+        tool = parse_tool(args.tool_px)
+    except ValueError as e:
+        print(f"cellctl vision detect: {e}", file=sys.stderr)
+        return 2
     failed = 0
     frame = (cfg.camera.width_px, cfg.camera.height_px)
     for path in args.images:
         try:
             img = read_image(path, args.bayer, frame)
             t0 = time.perf_counter()
-            tips = det.detect(img)
+            tips = detect_with_tool(det, img, tool)
             ms = (time.perf_counter() - t0) * 1e3
         except ImageFormatError as e:
             print(f"cellctl vision detect: {e}", file=sys.stderr)
@@ -96,6 +102,38 @@ def cmd_detect(args) -> int:
                 where = f"({t.x:7.1f}, {t.y:7.1f})" if t.visible else "   not visible    "
                 print(f"  {t.color:<14} {where}  confidence {t.confidence:.2f}")
     return 1 if failed else 0
+
+
+def parse_tool(text: str | None) -> tuple[float, float, bool] | None:
+    """`--tool-px X,Y[,closed]` → (x, y, closed)."""
+    if text is None:
+        return None
+    parts = [s.strip() for s in text.split(",")]
+    try:
+        if len(parts) not in (2, 3) or (len(parts) == 3 and parts[2] != "closed"):
+            raise ValueError
+        x, y = float(parts[0]), float(parts[1])
+        if not (math.isfinite(x) and math.isfinite(y)):
+            raise ValueError
+    except ValueError:
+        raise ValueError(f"--tool-px {text!r}: expected X,Y or X,Y,closed (pixels), e.g. "
+                         "--tool-px 531,535,closed") from None
+    return x, y, len(parts) == 3
+
+
+def detect_with_tool(det, img, tool: tuple[float, float, bool] | None):
+    """Tips with the gripper masked at `tool`, as the loop reads a frame. Shut jaws hold
+    the wire whose end, seen without the mask, lies nearest the tool point."""
+    if tool is None:
+        return det.detect(img)
+    x, y, closed = tool
+    held = None
+    if closed:
+        free = det.detect(img)
+        d = [math.hypot(t.x - x, t.y - y) if t.visible else math.inf for t in free]
+        if min(d) < math.inf:
+            held = d.index(min(d))
+    return det.detect(img, gripper_px=(x, y), held=held)
 
 
 def parse_at(items: list[str]) -> dict[str, tuple[float, float]]:
