@@ -149,8 +149,23 @@ def run(cfg: CellConfig, scenario: str, recipe_name: str | None = None, seed: in
         "sim_time_s": round(t, 3), "wall_time_s": round(wall, 3),
         "vision": vision, "disturbance": sc.description, "fault": fault,
         "frames_dropped": feed.dropped,
+        "seat_error": seat_errors(world, ctrl.grooves_px, recipe.colors, sc.layout.z_m),
     }
     return RunResult(summary, tr, ctrl.grooves_px, recipe.colors, loop.fault)
+
+
+def seat_errors(world, grooves_px, colors: list[str], plane_z_m: float) -> list[dict]:
+    """Each wire's true tip at the end against its groove's target x_d, in image pixels
+    and in mm on the wires' plane (the camera's scale there)."""
+    tips = world.tips_px()
+    seated = world.seated()
+    mm_per_px = 1e3 / world.camera.px_per_m(plane_z_m)
+    out = []
+    for i, c in enumerate(colors):
+        e_px = float(np.hypot(*(tips[i] - np.asarray(grooves_px[i], float))))
+        out.append({"wire": c, "seated": bool(seated[i]), "px": round(e_px, 2),
+                    "mm": round(e_px * mm_per_px, 3)})
+    return out
 
 
 def build_sim_loop(cfg: CellConfig, ctrl: TwoLevelController, cell: SimCell,

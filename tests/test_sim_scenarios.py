@@ -125,3 +125,17 @@ def test_realtime_paces_to_the_wall_clock(root):
     assert s["sim_time_s"] == pytest.approx(0.4, abs=0.01)
     assert s["wall_time_s"] >= 0.38              # not faster than real time
     assert s["fault"] == "timeout" and r.returncode == 1
+
+
+def test_sim_json_reports_each_wires_seat_error(cfg):
+    """The seat error of every wire: its true tip against its groove's x_d, px and mm."""
+    from cellctl.simrun import run
+
+    s = run(cfg, "exp1", seed=0).summary
+    se = s["seat_error"]
+    assert [w["wire"] for w in se] == ["red", "white", "green", "black"]
+    assert all(w["seated"] for w in se)
+    px_per_mm = 20.0                               # config/sim.yaml: ~20 px/mm
+    for w in se:
+        assert 0 <= w["px"] < 2 * cfg.controller.delta_I_px
+        assert abs(w["mm"] - w["px"] / px_per_mm) < 0.1 * w["px"] / px_per_mm + 1e-3

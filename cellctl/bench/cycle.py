@@ -26,7 +26,8 @@ def _one(args) -> dict:
         e["kind"] == "fault" for e in s["events"])
     return {"seed": seed, "success": s["success"], "cycle_time_s": s["cycle_time_s"],
             "rt": s["sim_time_s"] / max(s["wall_time_s"], 1e-9), "fault": s["fault"],
-            "silent_failure": unseated_without_fault}
+            "silent_failure": unseated_without_fault,
+            "seat_error_mm": [w["mm"] for w in s["seat_error"] if w["seated"]]}
 
 
 def run(config_path: str, recipe: str = "usb4", seeds: int = 200, scenario: str = "random",
@@ -54,13 +55,24 @@ def run(config_path: str, recipe: str = "usb4", seeds: int = 200, scenario: str 
         "realtime_factor": {"median": round(float(np.median(rt)), 1),
                             "min": round(float(np.min(rt)), 1)},
         "failures": [{"seed": r["seed"], "fault": r["fault"]} for r in rows if not r["success"]],
+        "seat_error_mm": _seat_stats([e for r in rows for e in r["seat_error_mm"]]),
         "silent_failures": sum(r["silent_failure"] for r in rows),
         "jobs": jobs, "cpus": os.cpu_count(),
     }
 
 
+def _seat_stats(errors_mm: list[float]) -> dict:
+    """Seat error of every seated wire (true tip against its groove's x_d)."""
+    if not errors_mm:
+        return {"wires": 0, "median": None, "p99": None, "max": None}
+    a = np.asarray(errors_mm)
+    return {"wires": len(a), "median": round(float(np.median(a)), 3),
+            "p99": round(float(np.percentile(a, 99)), 3), "max": round(float(a.max()), 3)}
+
+
 def render(res: dict) -> str:
     c = res["cycle_time_s"]
+    se = res["seat_error_mm"]
     lines = [f"cycle bench: {res['scenario']}, {res['seeds']} seeds, recipe {res['recipe']}, "
              f"{res['vision']} vision",
              f"  success            {100 * res['success_rate']:.2f} %  "
@@ -69,7 +81,9 @@ def render(res: dict) -> str:
              f"max {c['max']:.2f} s",
              f"  cables per hour    {res['cables_per_hour']:.0f} (at the median)",
              f"  faster than real   median {res['realtime_factor']['median']:.1f}x   "
-             f"min {res['realtime_factor']['min']:.1f}x  (one core per job, {res['jobs']} jobs)"]
+             f"min {res['realtime_factor']['min']:.1f}x  (one core per job, {res['jobs']} jobs)",
+             f"  seat error         median {se['median']} mm   p99 {se['p99']} mm   "
+             f"max {se['max']} mm  ({se['wires']} seated wires)"]
     for f in res["failures"][:10]:
         lines.append(f"  failed: seed {f['seed']} ({f['fault']})")
     return "\n".join(lines)
