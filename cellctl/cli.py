@@ -168,8 +168,9 @@ def _cmd_run(args) -> int:
     s = ServiceSettings(config_path=args.config, data_dir=args.data_dir,
                         first_seed=args.first_seed, tokens=tokens, auto_cables=args.cables,
                         log=print_line)
-    rc = serve(s, args.host or cfg.api.host, args.port or cfg.api.port)
-    print_line({"event": "stopped", "exit_code": rc})
+    summary: dict = {}
+    rc = serve(s, args.host or cfg.api.host, args.port or cfg.api.port, summary)
+    print_line({"event": "stopped", **summary, "exit_code": rc})
     return rc
 
 

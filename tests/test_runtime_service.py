@@ -141,6 +141,9 @@ def test_cellctl_run_three_cables_with_rendered_vision(tmp_path):
     assert all(c["outcome"] == "done" and c["seated_truth"] == 4 for c in cables)
     assert {"cycle_time_s", "regrasps", "realigns", "fault"} <= set(cables[0])
     assert lines[0]["event"] == "started" and lines[-1]["event"] == "stopped"
+    last = lines[-1]          # the stopped line of docs/design.md 3.8, kept
+    assert last["cables"] == 3 and last["done"] == 3 and last["faults"] == []
+    assert last["exit_code"] == 0
 
 
 def test_sigterm_mid_cable_stops_within_2_s(tmp_path):

@@ -22,14 +22,18 @@ from cellctl.supervisor import CellSupervisor, SupervisorOptions
 PREFIX = "/api/v1"
 
 
-def create_app(s: ServiceSettings, on_done=None) -> FastAPI:
-    """`on_done` is called when `auto_cables` have been produced (`cellctl run --cables`)."""
+def create_app(s: ServiceSettings, on_done=None, summary: dict | None = None) -> FastAPI:
+    """`on_done` is called when `auto_cables` have been produced (`cellctl run --cables`);
+    `summary` is filled at shut-down with what this run did (the `stopped` line)."""
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI):
         async with contextlib.AsyncExitStack() as stack:
             store = Store(Path(s.data_dir) / "cellctl.sqlite3")
             stack.callback(store.close)
+            t_start = time.time()
+            if summary is not None:       # runs after the supervisor has stopped
+                stack.callback(lambda: summary.update(_run_summary(store, t_start)))
             telemetry = _telemetry(s, stack)
             sup = CellSupervisor(SupervisorOptions(
                 config_path=s.config_path, environ=s.environ, data_dir=s.data_dir,
@@ -55,6 +59,16 @@ def create_app(s: ServiceSettings, on_done=None) -> FastAPI:
     for r in (health, status, production, handoff, records, settings, metrics):
         app.include_router(r.router, prefix=PREFIX)
     return app
+
+
+def _run_summary(store: Store, t_start: float) -> dict:
+    """What `cellctl run` did, for its `stopped` line: cables that left the cell, those
+    soldered, the faults raised (docs/design.md 3.8)."""
+    since = store.counters_since(t_start)
+    faults = store.reader().execute("SELECT label FROM faults WHERE raised_unix >= ? "
+                                    "ORDER BY id", (t_start,)).fetchall()
+    return {"cables": since["cables"], "done": since["soldered"],
+            "faults": [r[0] for r in faults]}
 
 
 def _telemetry(s: ServiceSettings, stack: contextlib.AsyncExitStack):

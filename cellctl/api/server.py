@@ -34,7 +34,7 @@ def listen(host: str, port: int) -> socket.socket:
     return sock
 
 
-def serve(s: ServiceSettings, host: str, port: int) -> int:
+def serve(s: ServiceSettings, host: str, port: int, summary: dict | None = None) -> int:
     if not is_loopback(host) and not s.tokens:
         print(f"cellctl run: refusing to listen on {host} with no API tokens configured "
               "(set CELLCTL__API__TOKENS__<ROLE> or api.tokens_file, or bind 127.0.0.1)",
@@ -53,7 +53,7 @@ def serve(s: ServiceSettings, host: str, port: int) -> int:
         if server is not None:
             server.should_exit = True
 
-    app = create_app(s, on_done)
+    app = create_app(s, on_done, summary)
     server = uvicorn.Server(uvicorn.Config(app, log_config=None, log_level="warning",
                                            access_log=False, lifespan="on",
                                            timeout_graceful_shutdown=1))
