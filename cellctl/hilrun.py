@@ -16,7 +16,6 @@ import json
 import os
 import secrets
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -24,15 +23,10 @@ import time
 from pathlib import Path
 
 from cellctl.config import REPO_ROOT, load_config
+from cellctl.netutil import free_port
 from cellctl.runtime.service import CellService, ServiceOptions
 
 HIL_CONFIG = REPO_ROOT / "config" / "hil.yaml"
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def hil_environ(port: int, camera: str) -> dict[str, str]:
@@ -63,7 +57,7 @@ def run(scenario: str, seed: int = 0, config: str | None = None) -> dict:
     config = str(config or HIL_CONFIG)
     cfg = load_config(config)
     recipe = cfg.load_recipe()
-    port = _free_port()
+    port = free_port()
     camera = f"cellctl_hil_{os.getpid()}_{secrets.token_hex(2)}"
     env = hil_environ(port, camera)
     lines: list[dict] = []

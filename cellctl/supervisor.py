@@ -364,11 +364,6 @@ class CellSupervisor:
         self._start_runtime()
         return {"state": self.state.value, "recipe": self.cfg.recipe}
 
-    def _cmd_suspend_loop(self, suspend: bool) -> dict:
-        """Test and diagnosis: the control loop stops ticking (or resumes)."""
-        self.runtime.send(Command.SUSPEND if suspend else Command.RESUME)
-        return {"suspended": suspend}
-
     # ---- what the runtime reports ---------------------------------------------------
     def _watch_runtime(self) -> None:
         rt = self.runtime

@@ -42,12 +42,26 @@ def zenoh_config(cfg: CellConfig):
 
         p = Path(z.config_file)
         return zenoh.Config.from_file(str(p if p.is_absolute() else Path(cfg.source_dir) / p))
+    return _session_config(z.mode, z.listen if z.mode == "peer" else None, z.connect,
+                           z.multicast_scouting)
+
+
+def subscriber_config(endpoints: list[str]):
+    """A dashboard's (or a test's) session: a peer that listens nowhere and connects to
+    each cell's endpoint, scouting off."""
+    return _session_config("peer", [], endpoints, False)
+
+
+def _session_config(mode: str, listen: list[str] | None, connect: list[str],
+                    multicast: bool):
+    import zenoh
+
     conf = zenoh.Config()
-    conf.insert_json5("mode", json.dumps(z.mode))
-    if z.mode == "peer":
-        conf.insert_json5("listen/endpoints", json.dumps(z.listen))
-    conf.insert_json5("connect/endpoints", json.dumps(z.connect))
-    conf.insert_json5("scouting/multicast/enabled", json.dumps(z.multicast_scouting))
+    conf.insert_json5("mode", json.dumps(mode))
+    if listen is not None:
+        conf.insert_json5("listen/endpoints", json.dumps(listen))
+    conf.insert_json5("connect/endpoints", json.dumps(connect))
+    conf.insert_json5("scouting/multicast/enabled", json.dumps(multicast))
     conf.insert_json5("scouting/gossip/enabled", "false")
     return conf
 

@@ -1,13 +1,7 @@
 """Free 127.0.0.1 ports for a service under test (REST and Zenoh), so tests never meet a
 service someone left running on the defaults."""
 
-import socket
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from cellctl.netutil import free_port
 
 
 def service_env(api_port: int | None = None, zenoh_port: int | None = None) -> dict[str, str]:

@@ -15,13 +15,14 @@ pytest.importorskip("can_remote")
 
 from cellctl import hilrun
 from cellctl.config import load_config
+from cellctl.netutil import free_port
 from cellctl.runtime.control_process import make_driver
 from drivers.base import MotionFault
 
 
 @pytest.fixture(scope="module")
 def hil(tmp_path_factory):
-    port = hilrun._free_port()
+    port = free_port()
     camera = f"cellctl_hil_test_{secrets.token_hex(3)}"
     env = hilrun.hil_environ(port, camera)
     events = str(tmp_path_factory.mktemp("hil") / "events.json")
@@ -97,7 +98,7 @@ def test_the_camera_delivers_rendered_frames_with_exposure_times(hil):
 
 
 def test_the_server_reports_the_worlds_events_at_exit(tmp_path):
-    port = hilrun._free_port()
+    port = free_port()
     env = hilrun.hil_environ(port, f"cellctl_hil_test_{secrets.token_hex(3)}")
     events = tmp_path / "events.json"
     server = hilrun.start_server(str(hilrun.HIL_CONFIG), "exp2", 3, env, str(events))

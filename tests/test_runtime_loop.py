@@ -165,3 +165,13 @@ def test_fault_labels_round_trip():
     g = Fault.decode(*f.encode(), 1.5)
     assert g.label == "regrasp_limit:2"
     assert not Fault("drive_fault", 0.0).is_cable_fault
+
+
+def test_the_runtime_views_phase_names_follow_the_controllers():
+    """The REST/Zenoh view names phases without importing the controller: its table
+    must stay the controller's PHASE_CODE order."""
+    from cellctl.control.phases import Phase
+    from cellctl.runtime.loop import PHASE_CODE
+    from cellctl.runtime.view import PHASES
+
+    assert [PHASES[PHASE_CODE[p]] for p in Phase] == [p.value for p in Phase]

@@ -12,6 +12,8 @@ import pytest
 import zenoh
 from service_util import Service
 
+from cellctl.telemetry import subscriber_config
+
 
 @pytest.fixture(scope="module")
 def cells(tmp_path_factory):
@@ -25,16 +27,6 @@ def cells(tmp_path_factory):
     yield a, b
     for s in (a, b):
         s.stop()
-
-
-def subscriber_config(endpoints: list[str]) -> zenoh.Config:
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"peer"')
-    conf.insert_json5("listen/endpoints", "[]")
-    conf.insert_json5("connect/endpoints", json.dumps(endpoints))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("scouting/gossip/enabled", "false")
-    return conf
 
 
 def test_two_cells_side_by_side_to_one_subscriber(cells):

@@ -27,16 +27,9 @@ from pathlib import Path
 
 import numpy as np
 
+from cellctl.netutil import free_port
 from cellctl.runtime.channels import HIST_BINS
 from cellctl.runtime.histogram import hist_stats
-
-
-def _free_port() -> int:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _hist(d: dict) -> np.ndarray:
@@ -56,16 +49,12 @@ class _StateLatency:
     def __init__(self, endpoint: str, key: str):
         import zenoh
 
-        conf = zenoh.Config()
-        conf.insert_json5("mode", '"peer"')
-        conf.insert_json5("listen/endpoints", "[]")
-        conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
-        conf.insert_json5("scouting/multicast/enabled", "false")
-        conf.insert_json5("scouting/gossip/enabled", "false")
+        from cellctl.telemetry import subscriber_config
+
         self.samples_ms: list[float] = []
         self.transport_ms: list[float] = []
         self.put_ms: list[float] = []
-        self.session = zenoh.open(conf)
+        self.session = zenoh.open(subscriber_config([endpoint]))
         self.sub = self.session.declare_subscriber(key, self._on)
 
     def _on(self, sample) -> None:
@@ -85,7 +74,7 @@ def run(config_path: str, cables: int = 200, rate_hz: float = 200.0, window_s: f
     import httpx
 
     token = secrets.token_urlsafe(24)
-    api, zport = _free_port(), _free_port()
+    api, zport = free_port(), free_port()
     env = {k: v for k, v in os.environ.items() if not k.startswith("CELLCTL__")}
     env.update({"CELLCTL__API__PORT": str(api),
                 "CELLCTL__ZENOH__LISTEN": f'["tcp/127.0.0.1:{zport}"]',
