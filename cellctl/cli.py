@@ -231,13 +231,26 @@ def _vision(name: str, args) -> int:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="cellctl", description=__doc__)
     sub = p.add_subparsers(dest="cmd", required=True)
+    _add_config(sub)
+    _add_bench(sub)
+    _add_vision(sub)
+    _add_calibrate(sub)
+    _add_run(sub)
+    _add_sim(sub)
+    return p
 
+
+def _add_config(sub) -> None:
+    """`cellctl config`: the config tools."""
     c = sub.add_parser("config", help="configuration tools")
     csub = c.add_subparsers(dest="config_cmd", required=True)
     chk = csub.add_parser("check", help="validate a config file; exit 1 naming every problem")
     chk.add_argument("path", help="the config file (its recipe is checked too)")
     chk.set_defaults(func=_cmd_config_check)
 
+
+def _add_bench(sub) -> None:
+    """`cellctl bench`: the benchmarks, each verb with its own options."""
     b = sub.add_parser("bench", help="benchmarks (print figures, never pass/fail)")
     bsub = b.add_subparsers(dest="what", required=True,
                             metavar="{controller,vision,loop,cycle,service}")
@@ -278,6 +291,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="length of each window with and without REST load")
     b.set_defaults(func=_cmd_bench)
 
+
+def _add_vision(sub) -> None:
+    """`cellctl vision`: vision detect and teach."""
     v = sub.add_parser("vision", help="wire-tip detection in image files, colour teach-in")
     vsub = v.add_subparsers(dest="vision_cmd", required=True)
     d = vsub.add_parser("detect", help="wire tips in image files (docs/design.md 3.3)")
@@ -307,6 +323,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the image is single-channel raw Bayer (GenICam pattern name)")
     t.set_defaults(func=lambda a: _vision("cmd_teach", a))
 
+
+def _add_calibrate(sub) -> None:
+    """`cellctl calibrate`: camera intrinsics and hand-eye."""
     cal = sub.add_parser("calibrate", help="camera intrinsics and camera-robot pose")
     csub2 = cal.add_subparsers(dest="calibrate_cmd", required=True)
     ci = csub2.add_parser("intrinsics", help="from checkerboard images (OpenCV)")
@@ -326,6 +345,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="the calibration file to write (camera.calibration_file)")
     ch.set_defaults(func=_cmd_calibrate)
 
+
+def _add_run(sub) -> None:
+    """`cellctl run`: the service, and its tokens file."""
     r = sub.add_parser("run", help="the long-running cell service: control and vision "
                        "processes, REST for the MES and the soldering machine, Zenoh "
                        "telemetry, records (docs/service.md)")
@@ -351,6 +373,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="exit 0 when the file already exists (make run)")
     t.set_defaults(func=_cmd_tokens)
 
+
+def _add_sim(sub) -> None:
+    """`cellctl sim`: one closed-loop run."""
     s = sub.add_parser("sim", help="one closed-loop run of the simulated cell")
     s.add_argument("scenario", choices=["exp1", "exp2", "exp3", "random"],
                    help="exp1-3: the paper's experiments; random: a cable from the seed")
@@ -369,8 +394,6 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--plot", metavar="PNG", help="plot the errors (the paper's Figs. 4/6) to PNG")
     s.add_argument("--record", metavar="FILE", help="write the run's trace as .npz")
     s.set_defaults(func=_cmd_sim)
-    return p
-
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
