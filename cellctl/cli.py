@@ -110,7 +110,8 @@ def _cmd_bench(args) -> int:
     elif args.what == "vision":
         from cellctl.bench import vision as b
 
-        res = b.run(cfg, cables=args.cables)
+        res = b.run(cfg, cables=args.cables, first_seed=args.first_seed,
+                    scenes=args.scenes)
     elif args.what == "cycle":
         from cellctl.bench import cycle as b
 
@@ -264,6 +265,11 @@ def _add_bench(sub) -> None:
     bv = bsub.add_parser("vision", parents=[common], help="the detector on rendered frames")
     bv.add_argument("--cables", type=_count(1, 1000), default=10,
                     help="cables, each in six lightings (1..1000)")
+    bv.add_argument("--first-seed", type=int, default=1000,
+                    help="the first cable (the detector was tuned on 0-19)")
+    bv.add_argument("--scenes", choices=["varied", "classic"], default="varied",
+                    help="a line's variety of cut ends, materials, distractors and lenses, "
+                    "or the renderer's plain look")
     bl = bsub.add_parser("loop", parents=[common],
                          help="the 1 kHz loop under the simulated service, and a C loop")
     bl.add_argument("--duration", type=_seconds(1.0, 3600.0), default=10.0,

@@ -2,9 +2,12 @@
 colour Basler camera delivers it (BayerBG8 raw by default), 1280×1024 at 60 fps.
 
 What is drawn: the table (with a lighting gradient), the dark groove fixture and its
-slots, the cable sheath, each wire as a shaded tube (dark edge, body colour,
-specular highlight), and the gripper seen from above, occluding what lies under
-it. Then exposure and white balance, optical blur, sensor noise, the Bayer mosaic.
+slots, the cable sheath, each wire as a shaded tube with its cut end and any bare
+conductor (sim_backend.tube), and the gripper seen from above, occluding what lies
+under it; in the scene's style (sim_backend.scene_style: cut shapes, fixture and
+gripper materials, shadows, labels and a neighbour's wire), through the configured
+lens (camera.distortion). Then exposure and white balance, optical blur, sensor
+noise, the Bayer mosaic.
 Deterministic for a seed. Ground truth (tips, their visibility, the tool point)
 rides beside every frame.
 
@@ -22,6 +25,8 @@ import numpy as np
 
 from cellctl.config import CellConfig, Recipe
 from drivers.base import Frame
+from sim_backend.scene_style import SceneStyle
+from sim_backend.tube import draw_tube, end_direction
 
 # GenICam Bayer name → (row, col) offsets of B, G1, G2, R in the 2×2 cell
 BAYER_CELLS = {
@@ -95,9 +100,10 @@ def _noise_bank(shape: tuple, noise_dn: float) -> list:
 class CameraRenderer:
     GRIPPER_RADIUS_M = 0.0022     # jaws + quill as seen from above
     JAW_HALF_M = (0.0018, 0.0006)
+    SHADOW_OFFSET_PX = (np.array([6.0, 8.0]), np.array([16.0, 21.0]))  # wires, gripper
 
     def __init__(self, cfg: CellConfig, recipe: Recipe, layout, seed: int = 0,
-                 lighting: Lighting | None = None):
+                 lighting: Lighting | None = None, style: SceneStyle | None = None):
         self.cfg = cfg
         self.cam_cfg = cfg.camera
         self.w, self.h = cfg.camera.width_px, cfg.camera.height_px
@@ -106,12 +112,16 @@ class CameraRenderer:
         self.recipe = recipe
         self.rng = np.random.default_rng([seed, 0x1AB5])
         from cellctl.model.camera import PinholeCamera
+        from cellctl.vision.lens import LensModel
 
         self.camera = PinholeCamera.from_config(cfg.camera)
+        self.lens = LensModel.from_config(cfg.camera)   # None: a distortion-free lens
+        self.style = style or SceneStyle.classic()
         self.px_per_m = self.camera.px_per_m(layout.z_m)
-        self.wire_px = max(3, round(2 * cfg.sim.wire.radius_m * self.px_per_m))
-        self.colors = [tuple(int(c) for c in (w.display_rgb or (128, 128, 128))[::-1])
-                       for w in recipe.wires]
+        self.wire_px = max(3.0, 2 * cfg.sim.wire.radius_m * self.px_per_m
+                           * self.style.diameter_scale)
+        self.colors = [self.style.insulation_bgr(i, (w.display_rgb or (128, 128, 128))[::-1])
+                       for i, w in enumerate(recipe.wires)]
         self.frame_id = 0
         self.set_lighting(lighting or Lighting())
 
@@ -127,11 +137,17 @@ class CameraRenderer:
         self._noise = _noise_bank(raw.shape, max(0.0, lighting.noise_dn))
 
     def _proj(self, xy) -> np.ndarray:
+        """World plane points → the raw image's pixels (through the lens)."""
         pts = np.column_stack([np.asarray(xy, float), np.full(len(xy), self.layout.z_m)])
-        return self.camera.project(pts)
+        return self._through_lens(self.camera.project(pts))
+
+    def _through_lens(self, px: np.ndarray) -> np.ndarray:
+        return px if self.lens is None else self.lens.distort(px)
 
     def _draw_static(self) -> np.ndarray:
-        L = self.light
+        """The table, the fixture, the sheath and the distractors, drawn in pinhole
+        pixels and then seen through the lens."""
+        L, st = self.light, self.style
         img = np.empty((self.h, self.w, 3), np.float32)
         # table with a soft lighting gradient (brighter top-left)
         yy, xx = np.mgrid[0:self.h, 0:self.w].astype(np.float32)
@@ -141,21 +157,41 @@ class CameraRenderer:
         img = img.clip(0, 255).astype(np.uint8)
         grooves = np.array([w.groove_px for w in self.recipe.wires])
         # the groove fixture: a dark anodised plate around the grooves, with slots
+        plate, slot = st.fixture
         u0, u1 = grooves[:, 0].min() - 30, grooves[:, 0].max() + 110
         v0, v1 = grooves[:, 1].min() - 45, grooves[:, 1].max() + 45
-        cv2.rectangle(img, (int(u0), int(v0)), (int(u1), int(v1)), (38, 38, 42), -1)
+        cv2.rectangle(img, (int(u0), int(v0)), (int(u1), int(v1)), plate, -1)
         for gu, gv in grooves:
-            cv2.line(img, (int(gu - 8), int(gv)), (int(u1 - 8), int(gv)), (18, 18, 20),
-                     self.wire_px + 4, cv2.LINE_AA)
+            cv2.line(img, (int(gu - 8), int(gv)), (int(u1 - 8), int(gv)), slot,
+                     round(self.wire_px) + 4, cv2.LINE_AA)
         # the cable sheath, from the left edge to where the wires leave it
-        bases = self._proj([w.base_xy for w in self.layout.wires])
+        bases = self.camera.project(np.column_stack([
+            [w.base_xy for w in self.layout.wires], np.full(len(self.layout.wires),
+                                                            self.layout.z_m)]))
         exit_px = bases.mean(axis=0)
         half = (bases[:, 1].max() - bases[:, 1].min()) / 2 + self.wire_px * 1.5
         cv2.rectangle(img, (0, int(exit_px[1] - half)), (int(exit_px[0] + 4),
                       int(exit_px[1] + half)), (70, 72, 74), -1)
         cv2.rectangle(img, (0, int(exit_px[1] - half)), (int(exit_px[0] + 4),
                       int(exit_px[1] + half)), (50, 52, 54), 3)
-        return img
+        for d in st.distractors:
+            self._draw_distractor(img, d)
+        return img if self.lens is None else _lens_remap(img, self.lens)
+
+    def _draw_distractor(self, img: np.ndarray, d) -> None:
+        pts = np.array(d.points_px, float)
+        if d.kind == "label":
+            cv2.fillConvexPoly(img, np.round(pts * 16).astype(np.int32), d.bgr,
+                               cv2.LINE_AA, shift=4)
+            # three printed lines of text: thin black strokes on the paper
+            a, b, c = pts[0], pts[1], pts[3]
+            for k in (0.3, 0.5, 0.7):
+                p0 = a + (c - a) * k + (b - a) * 0.12
+                p1 = a + (c - a) * k + (b - a) * (0.5 + 0.35 * k)
+                cv2.line(img, tuple(np.round(p0).astype(int)), tuple(np.round(p1).astype(int)),
+                         (30, 30, 32), 3, cv2.LINE_AA)
+        else:
+            draw_tube(img, pts, self.wire_px, d.bgr, "flat", 0.0, self.style.highlight)
 
     def _expose(self, bgr: np.ndarray) -> np.ndarray:
         L = self.light
@@ -172,20 +208,33 @@ class CameraRenderer:
         """The camera's picture of `world` as it is now (exposure time t)."""
         self.frame_id += 1
         n = world.n_wires
-        wires_px = [self._proj(world.wire_points_xy(i)) for i in range(n)]
-        tool = world.tool_px()
+        pinhole = [self.camera.project(np.column_stack([
+            world.wire_points_xy(i), np.full(len(world.wire_points_xy(i)), self.layout.z_m)]))
+            for i in range(n)]
+        wires_px = [self._through_lens(p) for p in pinhole]
+        tool_true = world.tool_px()
+        tool = self._through_lens(tool_true[None, :])[0]
         r_grip = self.GRIPPER_RADIUS_M * self.px_per_m
-        pts = np.vstack(wires_px + [tool[None, :] + [[-r_grip, -r_grip]],
-                                    tool[None, :] + [[r_grip, r_grip]]])
-        pad = self.wire_px + 8
+        reach_px = [self.style.copper(i) * self.px_per_m for i in range(n)]
+        ends = [w[-1] + (r + 2) * end_direction(w) for w, r in zip(wires_px, reach_px, strict=True)]
+        shadow_pad = self.SHADOW_OFFSET_PX[1] if self.style.shadow else np.zeros(2)
+        pts = np.vstack(wires_px + ends + [tool[None, :] - r_grip,
+                                           tool[None, :] + r_grip + shadow_pad])
+        pad = self.wire_px + 8 + (12 if self.style.shadow else 0)
         c0 = int(max(0, math.floor(pts[:, 0].min()) - pad)) & ~1
         r0 = int(max(0, math.floor(pts[:, 1].min()) - pad)) & ~1
         c1 = int(min(self.w, math.ceil(pts[:, 0].max()) + pad))
         r1 = int(min(self.h, math.ceil(pts[:, 1].max()) + pad))
         roi = self._static_bgr[r0:r1, c0:c1].copy()
         off = np.array([c0, r0], float)
+        if self.style.shadow:
+            self._shade(roi, [w - off + self.SHADOW_OFFSET_PX[0] for w in wires_px], None)
         for i in range(n):
-            self._draw_wire(roi, wires_px[i] - off, self.colors[i])
+            cut, angle = self.style.cut(i)
+            draw_tube(roi, wires_px[i] - off, self.wire_px, self.colors[i], cut, angle,
+                      self.style.highlight, reach_px[i], self.style.copper_bgr)
+        if self.style.shadow:
+            self._shade(roi, [], tool - off + self.SHADOW_OFFSET_PX[1], r_grip)
         self._draw_gripper(roi, tool - off, r_grip, world.gripper_closed)
         roi = self._expose(roi)
         out = self._static_raw.copy()
@@ -197,39 +246,58 @@ class CameraRenderer:
             plus, minus = self._noise[int(self.rng.integers(0, len(self._noise)))]
             cv2.add(out, plus, dst=out)
             cv2.subtract(out, minus, dst=out)
-        tips = np.array([w[-1] for w in wires_px])
-        visible = np.linalg.norm(tips - tool, axis=1) > r_grip
+        tips = np.array([w[-1] for w in pinhole])
+        visible = np.linalg.norm(tips - tool_true, axis=1) > r_grip
         # wires are drawn in order, so a later one covers an earlier one's end
         reach = (self.wire_px + 2) / 2.0
-        covered = np.array([any(_distance_to_polyline(tips[i], wires_px[j]) < reach
+        covered = np.array([any(_distance_to_polyline(tips[i], pinhole[j]) < reach
                                 for j in range(i + 1, n)) for i in range(n)])
         return Frame(out, t, self.frame_id, self.pattern,
-                     truth=FrameTruth(tips, visible, covered, tool))
+                     truth=FrameTruth(tips, visible, covered, tool_true))
 
-    def _draw_wire(self, img: np.ndarray, pts: np.ndarray, bgr) -> None:
-        p = np.round(pts * 16).astype(np.int32).reshape(-1, 1, 2)
-        th = self.wire_px
-        dark = tuple(int(c * 0.45) for c in bgr)
-        hi = tuple(int(min(255, c * 0.6 + 110)) for c in bgr)
-        cv2.polylines(img, [p], False, dark, th + 2, cv2.LINE_AA, shift=4)
-        cv2.polylines(img, [p], False, bgr, th - 2, cv2.LINE_AA, shift=4)
-        # specular highlight along the tube, off the axis towards the light
-        hp = np.round((pts + [-th * 0.18, -th * 0.18]) * 16).astype(np.int32).reshape(-1, 1, 2)
-        cv2.polylines(img, [hp], False, hi, max(1, th // 5), cv2.LINE_AA, shift=4)
-        # the cut end: a round cap in the body colour
-        tip = np.round(pts[-1]).astype(int)
-        cv2.circle(img, (int(tip[0]), int(tip[1])), th // 2, bgr, -1, cv2.LINE_AA)
+    def _shade(self, img: np.ndarray, lines: list, disk, r: float = 0.0) -> None:
+        """Darken `img` under a soft shadow of the given centre lines (wire-wide) or
+        of a disk of radius r at `disk`."""
+        mask = np.zeros(img.shape[:2], np.uint8)
+        for p in lines:
+            cv2.polylines(mask, [np.round(p * 16).astype(np.int32).reshape(-1, 1, 2)], False,
+                          255, round(self.wire_px), cv2.LINE_AA, shift=4)
+        if disk is not None:
+            cv2.circle(mask, (round(disk[0]), round(disk[1])), round(r), 255, -1, cv2.LINE_AA)
+        mask = cv2.GaussianBlur(mask, (0, 0), 3.0)
+        keep = 1.0 - self.style.shadow * mask.astype(np.float32) / 255.0
+        img[:] = (img * keep[..., None]).astype(np.uint8)
 
     def _draw_gripper(self, img: np.ndarray, c: np.ndarray, r: float, closed: bool) -> None:
         cx, cy = float(c[0]), float(c[1])
-        cv2.circle(img, (round(cx), round(cy)), round(r), (150, 152, 155), -1, cv2.LINE_AA)
-        cv2.circle(img, (round(cx), round(cy)), round(r), (95, 96, 98), 2, cv2.LINE_AA)
+        body = self.style.body_bgr
+        edge = tuple(int(v * 0.63) for v in body)
+        cv2.circle(img, (round(cx), round(cy)), round(r), body, -1, cv2.LINE_AA)
+        cv2.circle(img, (round(cx), round(cy)), round(r), edge, 2, cv2.LINE_AA)
         jx, jy = (v * self.px_per_m for v in self.JAW_HALF_M)
         gap = 0.15 * jy if closed else 1.6 * jy
         for s in (-1, 1):
             y0 = cy + s * (gap + jy)
             cv2.rectangle(img, (round(cx - jx), round(y0 - jy)), (round(cx + jx), round(y0 + jy)),
-                          (60, 62, 66), -1)
+                          self.style.jaws_bgr, -1)
+
+
+_LENS_MAPS: dict[tuple, tuple] = {}
+
+
+def _lens_remap(img: np.ndarray, lens) -> np.ndarray:
+    """The pinhole picture as the lens shows it: each raw pixel samples the pinhole
+    image where its ray lands. The maps are built once per lens and image size."""
+    h, w = img.shape[:2]
+    key = (h, w, tuple(np.round(lens.dist, 9)), tuple(np.round(lens.K.ravel(), 6)))
+    maps = _LENS_MAPS.get(key)
+    if maps is None:
+        ys, xs = np.mgrid[0:h, 0:w].astype(np.float32)
+        src = lens.undistort(np.column_stack([xs.ravel(), ys.ravel()])).astype(np.float32)
+        maps = (src[:, 0].reshape(h, w), src[:, 1].reshape(h, w))
+        _LENS_MAPS.clear()       # one lens at a time: each map pair is ~10 MB
+        _LENS_MAPS[key] = maps
+    return cv2.remap(img, maps[0], maps[1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
 
 
 def _distance_to_polyline(p: np.ndarray, line: np.ndarray) -> float:

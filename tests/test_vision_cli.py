@@ -19,16 +19,33 @@ def cli(*args, cwd):
 
 @pytest.fixture(scope="module")
 def images(cfg, tmp_path_factory):
-    recipe, _, _, f = scene(cfg, 3)
+    recipe, world, renderer, f = scene(cfg, 3)
     d = tmp_path_factory.mktemp("img")
     cv2.imwrite(str(d / "raw.png"), f.image)
     cv2.imwrite(str(d / "frame.jpg"), demosaic(f.image, "BayerBG8"),
                 [cv2.IMWRITE_JPEG_QUALITY, 95])
-    return d, f.truth.tips_px, recipe
+    return d, f.truth.tips_px, recipe, _on_the_wires(world, renderer)
+
+
+def _on_the_wires(world, renderer) -> list:
+    """A point on each wire's insulation a wire width behind its tip (the tip is the
+    insulation's very end), off the specular stripe (which runs on the side towards
+    the light): where an operator clicks to teach its colour."""
+    from sim_backend.tube import LIGHT_DIR
+
+    out = []
+    for i in range(world.n_wires):
+        xy = world.wire_points_xy(i)
+        px = renderer.camera.project(np.column_stack([xy, np.full(len(xy), world.layout.z_m)]))
+        u = (px[-1] - px[-2]) / np.linalg.norm(px[-1] - px[-2])
+        n = np.array([-u[1], u[0]])
+        away = n if n @ LIGHT_DIR > 0 else -n
+        out.append(px[-1] - renderer.wire_px * u + 0.25 * renderer.wire_px * away)
+    return out
 
 
 def test_detect_json_one_object_per_image(images, root):
-    d, truth, recipe = images
+    d, truth, recipe, _points = images
     r = cli("detect", "--json", "--bayer", "BG", str(d / "raw.png"), cwd=root)
     assert r.returncode == 0, r.stderr
     r2 = cli("detect", "--json", str(d / "frame.jpg"), cwd=root)
@@ -44,7 +61,7 @@ def test_detect_json_one_object_per_image(images, root):
 
 
 def test_detect_errors_name_the_file(images, root):
-    d, _, _ = images
+    d, _, _, _ = images
     r = cli("detect", str(d / "missing.png"), str(d / "raw.png"), cwd=root)
     assert r.returncode == 1
     assert "missing.png: no such file" in r.stderr
@@ -52,9 +69,9 @@ def test_detect_errors_name_the_file(images, root):
 
 
 def test_teach_then_detect_with_the_taught_colours(images, root, tmp_path):
-    d, truth, recipe = images
+    d, _truth, recipe, points = images
     at = []
-    for c, (u, v) in zip(recipe.colors, truth, strict=True):
+    for c, (u, v) in zip(recipe.colors, points, strict=True):
         at += ["--at", f"{c}={u:.0f},{v:.0f}"]
     out = tmp_path / "batch7.yaml"
     r = cli("teach", str(d / "raw.png"), "--bayer", "BG", "--recipe", "usb4", *at,
@@ -72,7 +89,7 @@ def test_teach_then_detect_with_the_taught_colours(images, root, tmp_path):
 def test_detect_with_the_gripper_in_view(images, root):
     """--tool-px masks the gripper as the loop does: open jaws over the red wire's end
     hide it; shut jaws hold it and report it at the grasp point; the others unchanged."""
-    d, truth, recipe = images
+    d, truth, recipe, _points = images
     u, v = truth[0]
     raw = ["--json", "--bayer", "BG", str(d / "raw.png")]
     free = json.loads(cli("detect", *raw, cwd=root).stdout)["wires"]

@@ -5,8 +5,11 @@ For each frame: (1) 2×2-bin the Bayer cells of the region needed (no demosaicin
 each wire by its taught colour; (4) find the tip: the end of the wire's centre line
 farthest from where the wires leave the sheath.
 
-The free end is found along the wire (a graph over a coarse grid of its mask, from
-the sheath exit) and the tip at its round cap: cellctl.vision.wire_end.
+Only wire-like evidence counts (a wire's width: no thin rings, no wide areas of the
+colour), the free end is found along the wire (a graph over a coarse grid of its
+mask, from the sheath exit, bridging gaps only where a wire can run on unseen:
+cellctl.vision.wire_end), and the tip where the insulation's colour ends on the
+centre line, whatever the cut (cellctl.vision.tip).
 
 Tracking. With predicted tips (the estimator's), only a window around each tip is
 binned and segmented; in it only the piece of mask the predicted tip lies on counts,
@@ -36,7 +39,8 @@ from cellctl.vision.bayer import bin2x2, pattern_name
 from cellctl.vision.colors import ColorTable, background_bgr, normalise_lut
 from cellctl.vision.lens import LensModel
 from cellctl.vision.occlusion import COVERED_END_CONFIDENCE, touches, under_another_wire
-from cellctl.vision.wire_end import CELL, cap, free_end
+from cellctl.vision.tip import insulation_end
+from cellctl.vision.wire_end import CELL, free_end, lying_wires, wire_evidence
 
 
 @dataclass
@@ -162,9 +166,11 @@ class WireDetector:
                           interpolation=cv2.INTER_AREA)
 
     def _lab(self, bgr: np.ndarray) -> np.ndarray:
+        return cv2.cvtColor(self._normalised(bgr), cv2.COLOR_BGR2Lab)
+
+    def _normalised(self, bgr: np.ndarray) -> np.ndarray:
         # one 3-channel table lookup: no split into channels and merge back
-        norm = cv2.LUT(bgr, self._luts)
-        return cv2.cvtColor(norm, cv2.COLOR_BGR2Lab)
+        return cv2.LUT(bgr, self._luts)
 
     def lab_image(self, image: np.ndarray) -> np.ndarray:
         """The whole frame as the detector classifies it (binned, normalised Lab):
@@ -179,18 +185,25 @@ class WireDetector:
         bgr = self._binned(image)
         self._table = background_bgr(bgr)
         self._luts = _lut3(normalise_lut(self._table))
-        lab = self._lab(bgr)
+        norm = self._normalised(bgr)
+        lab = cv2.cvtColor(norm, cv2.COLOR_BGR2Lab)
+        raw = [self._clean(cv2.inRange(lab, lo, hi), g, scale=2) for lo, hi in self._bounds]
+        union_raw = np.bitwise_or.reduce(raw) if raw else np.zeros(lab.shape[:2], np.uint8)
+        gripper = self._gripper_disk(lab.shape[:2], g)
         masks = {}
         union = np.zeros(lab.shape[:2], np.uint8)
-        for i in range(len(self.colors.wires)):
-            lo, hi = self._bounds[i]
-            m = self._clean(cv2.inRange(lab, lo, hi), g, scale=2)
-            masks[i] = m
-            union |= m
+        for i, m in enumerate(raw):
+            masks[i] = wire_evidence(m, self.r_bin, cv2.bitwise_and(union_raw, cv2.bitwise_not(m)))
+            union |= masks[i]
         self._locate_sheath(lab, union)
+        lying = lying_wires(union, self.r_bin)   # what may lie over a wire's end
         out = {}
         for i in todo:
-            end = free_end(masks[i], (self.sheath_px - 0.5) / 2.0)
+            # what may lie over this wire: the other wires, the gripper
+            cover = cv2.bitwise_and(union, cv2.bitwise_not(masks[i]))
+            if gripper is not None:
+                cover |= gripper
+            end = free_end(masks[i], (self.sheath_px - 0.5) / 2.0, cover)
             if end is None:
                 out[i] = WireTip(self.colors.wires[i].name, None, None, False, 0.0)
                 continue
@@ -201,23 +214,23 @@ class WireDetector:
                 out[i] = WireTip(self.colors.wires[i].name, 2.0 * g[0] + 0.5,
                                  2.0 * g[1] + 0.5, True, 0.5, at_gripper=True)
                 continue
-            out[i] = self._refine_end(i, masks[i], ex, ey, back, g, others=union)
+            out[i] = self._refine_end(i, masks[i], norm, ex, ey, back, g, others=lying)
         return out
 
-    def _refine_end(self, i: int, m: np.ndarray, ex: float, ey: float, back, g,
-                    others: np.ndarray | None = None) -> WireTip:
+    def _refine_end(self, i: int, m: np.ndarray, norm: np.ndarray, ex: float, ey: float,
+                    back, g, others: np.ndarray | None = None) -> WireTip:
         """The sub-pixel tip from the binned mask around the free end found on the grid;
         the path's last steps give the heading (they may be a jump across a gap, so
         only as a hint: the wire's own pixels give the direction)."""
         name = self.colors.wires[i].name
         r = self.r_bin
-        half = int(3 * CELL + 2 * r)
+        half = int(3 * CELL + 7 * r)     # the tip may lie six radii behind (tip.py)
         x0, y0 = max(0, int(ex) - half), max(0, int(ey) - half)
         sub = m[y0: int(ey) + half + 1, x0: int(ex) + half + 1]
         ys, xs = np.nonzero(sub)
         if len(xs) < max(3.0, 0.5 * r * r):
             return WireTip(name, None, None, False, 0.0)
-        end = cap(xs + x0, ys + y0, ex, ey, ex - back[0], ey - back[1], r)
+        end = insulation_end(xs + x0, ys + y0, ex, ey, ex - back[0], ey - back[1], r, norm)
         conf = end.fill
         if g is not None and touches(end.band_xs, end.band_ys, g[0], g[1],
                                      self.grip_r_bin + 1.5):
@@ -243,7 +256,8 @@ class WireDetector:
         c1, r1 = min(w_img, int(p[0]) + w), min(h_img, int(p[1]) + w)
         if c1 - c0 < 8 or r1 - r0 < 8:
             return None
-        lab = self._lab(self._binned(image, r0, c0, r1, c1))
+        norm = self._normalised(self._binned(image, r0, c0, r1, c1))
+        lab = cv2.cvtColor(norm, cv2.COLOR_BGR2Lab)
         lo, hi = self._bounds[i]
         gw = None if g is None else g - [c0 / 2, r0 / 2]
         m = self._clean(cv2.inRange(lab, lo, hi), gw, scale=2)
@@ -251,11 +265,22 @@ class WireDetector:
         for j, (lo_j, hi_j) in enumerate(self._bounds):
             if j != i:
                 others |= cv2.inRange(lab, lo_j, hi_j)
+        m = wire_evidence(m, self.r_bin, cv2.bitwise_and(others, cv2.bitwise_not(m)))
+        others = lying_wires(others, self.r_bin)
         # the window's sides that are the image's own edges: a wire meets those where it
         # leaves the picture, not where it enters the window
         open_sides = (c0 > 0, r0 > 0, c1 < w_img, r1 < h_img)   # left, top, right, bottom
-        return self._tip_from_mask(i, m, c0 // 2, r0 // 2, g, window=(m.shape[1], m.shape[0]),
-                                   scale=2, predicted=p, others=others, open_sides=open_sides)
+        return self._tip_from_mask(i, m, norm, c0 // 2, r0 // 2, g,
+                                   window=(m.shape[1], m.shape[0]), scale=2, predicted=p,
+                                   others=others, open_sides=open_sides)
+
+    def _gripper_disk(self, shape, g) -> np.ndarray | None:
+        """The gripper's disk (as masked out, and a little more) on a binned image."""
+        if g is None:
+            return None
+        disk = np.zeros(shape, np.uint8)
+        cv2.circle(disk, (round(g[0]), round(g[1])), round(self.grip_r_bin + 2.0), 255, -1)
+        return disk
 
     def _clean(self, m: np.ndarray, g, scale: int) -> np.ndarray:
         # A 3×3 median, not an opening: it drops specks and the one-pixel rings that
@@ -294,7 +319,7 @@ class WireDetector:
         # pixel i here is binned pixel 2i, whose centre is full-res 4i + 0.5
         self.sheath_px = np.array([4.0 * (xs[j] + x0) + 0.5, 4.0 * (ys[j] + y0) + 0.5])
 
-    def _tip_from_mask(self, i: int, m: np.ndarray, ox: int, oy: int, g,
+    def _tip_from_mask(self, i: int, m: np.ndarray, norm: np.ndarray, ox: int, oy: int, g,
                        window: tuple[int, int], scale: int, predicted,
                        others: np.ndarray | None = None,
                        open_sides=(True, True, True, True)) -> WireTip | None:
@@ -339,7 +364,7 @@ class WireDetector:
         # The end: the piece's pixel farthest from the entry, heading away from it.
         far = int(np.argmax((xs - ex) ** 2 + (ys - ey) ** 2))
         fx, fy = float(xs[far]), float(ys[far])
-        end = cap(xs, ys, fx, fy, fx - ex, fy - ey, r)
+        end = insulation_end(xs, ys, fx, fy, fx - ex, fy - ey, r, norm)
         bx, by = end.band_xs.mean(), end.band_ys.mean()
         # the wire runs on past the window's edge: the tip is not in this window
         gaps = [d for d, side in ((bx, left), (by, top), (ww - 1 - bx, right),

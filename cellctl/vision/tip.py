@@ -1,0 +1,300 @@
+"""The tip: where a wire's insulation ends on its centre line, whatever the cut.
+
+Given the wire's mask pixels near its free end and the lighting-normalised image:
+
+1. A first direction: the principal axis of the mask within three radii of the end,
+   turned along the search's heading; a first centre line through the section behind
+   the end.
+2. Where the insulation ends, roughly: the mask's width across the centre line, over
+   six radii back; the insulation ends after the last step at 70 % of the wire's
+   width. Bare conductor beyond it is about half as wide, so it is not taken for
+   insulation even when its colour falls in the wire's band (tinned copper in white's).
+3. The axis from the silhouette: across the wire at 1.2–3.6 radii behind that end,
+   each edge where the colour, coming in from beside the wire, steps towards the
+   insulation's (its steepest rise: a soft shadow beside it ramps slowly); a line
+   through the sections' middles. The mask alone would not do: shading or the
+   specular stripe can leave one side of a tube out of its colour's band (black's),
+   and the wire's end then looks shifted sideways. With one edge against something as
+   dark as the wire (black on the fixture), that edge and the wire's half-width, with
+   less confidence.
+4. Exactly: the image's colour along the axis crosses halfway from the insulation's
+   colour to whatever lies beyond it (where the axis shows no clean crossing, the
+   mean of two lines a third of a radius either side). A straight edge blurred by the
+   optics crosses halfway at the edge, so this needs no model of the cut's shape:
+   flat, angled and round ends, on the table, the fixture or bare copper, all come
+   out on the insulation's end. A crossing well beyond the narrowing of step 2 counts
+   only if the silhouette there is still a wire's width.
+
+The confidence says how much the end looks like a wire's own end: the end region's
+fill of a wire's width, the contrast of the crossing, the width of the section behind
+it against the wire's, and how the axis was found (both edges, one, or the mask).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from cellctl.vision.wire_end import principal_axis
+
+NARROW = 0.7           # the width, relative to the wire's, below which insulation ended
+ONE_EDGE_CONFIDENCE = 0.45   # the wire's axis from one silhouette edge and its radius
+ONE_EDGE_MEASURED_CONFIDENCE = 0.8   # ... and its width measured a little further back
+MASK_AXIS_CONFIDENCE = 0.45  # from the mask alone (shading may leave a side out)
+SEARCH_BACK_R = 6.0    # how far back (radii) from the mask's far end the insulation may end
+MIN_CONTRAST = 8.0     # normalised levels from insulation to what lies beyond: ~3σ of noise
+EDGE_CONTRAST = 20.0   # the same for a silhouette edge, whose place sets the axis
+
+
+def _median(a, axis=None):
+    """np.median without its overhead on the few samples here: the middle of the
+    sorted values (the upper middle for an even count)."""
+    a = np.asarray(a)
+    if axis is None:
+        a = a.ravel()
+        return np.partition(a, len(a) // 2)[len(a) // 2]
+    return np.sort(a, axis=0)[a.shape[0] // 2]
+
+
+@dataclass
+class Cap:
+    """A wire's end in mask pixels: tip T, direction u, the end region's pixels, and
+    the confidence that this is the wire's own end."""
+
+    tx: float
+    ty: float
+    ux: float
+    uy: float
+    band_xs: np.ndarray
+    band_ys: np.ndarray
+    fill: float
+
+
+def _direction(xs, ys, ex, ey, hint_x, hint_y, r) -> tuple[float, float]:
+    nh = math.hypot(hint_x, hint_y) or 1.0
+    ux, uy = hint_x / nh, hint_y / nh
+    near = (xs - ex) ** 2 + (ys - ey) ** 2 <= (3.0 * r) ** 2
+    if near.sum() >= max(3.0, 0.5 * r * r):
+        _mx, _my, ax, ay = principal_axis(xs[near], ys[near])
+        ux, uy = (ax, ay) if ax * ux + ay * uy >= 0 else (-ax, -ay)
+    return ux, uy
+
+
+def _sample(img: np.ndarray, px: np.ndarray, py: np.ndarray) -> np.ndarray:
+    """Bilinear samples of a 3-channel image at float points: (K, 3) float."""
+    mx = px.astype(np.float32).reshape(1, -1)
+    my = py.astype(np.float32).reshape(1, -1)
+    out = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return out.reshape(-1, 3).astype(np.float32)
+
+
+def _crossing(profile: np.ndarray, s: np.ndarray, c_in: np.ndarray,
+              outside: np.ndarray, s_from: float) -> tuple[float, float, np.ndarray] | None:
+    """(s where the profile first crosses halfway from the insulation's colour c_in to
+    what lies beyond it, from s_from on; the contrast between the two; the profile as
+    the fraction of the way from one to the other), or None: no
+    crossing, or the line does not start on the insulation's colour (it runs on the
+    specular stripe, whose end is not the wire's)."""
+    c_out = _median(profile[outside], axis=0)
+    d = c_out - c_in
+    contrast = float(np.linalg.norm(d))
+    if contrast < 1e-6:
+        return None
+    f = (profile - c_in) @ d / (contrast * contrast)
+    start = int(np.searchsorted(s, s_from))
+    if start >= len(s) or f[start] >= 0.3:
+        return None
+    k = np.nonzero(f[start:] >= 0.5)[0]
+    if len(k) == 0:
+        return None
+    j = start + int(k[0])
+    f0, f1 = f[j - 1], f[j]
+    t = 0.0 if f1 == f0 else (0.5 - f0) / (f1 - f0)
+    return float(s[j - 1] + t * (s[j] - s[j - 1])), contrast, f
+
+
+def _edge_from(f: np.ndarray, q: np.ndarray) -> float | None:
+    """Where f (0 outside the wire, 1 on its insulation) steps up first, scanning from
+    f's first sample on: its steepest rise around the first half-way crossing (a soft
+    shadow beside the wire ramps slowly and does not move it); None if f never
+    reaches one half."""
+    k = np.nonzero(f >= 0.5)[0]
+    if len(k) == 0 or k[0] == 0:
+        return None
+    j = int(k[0])
+    lo, hi = max(1, j - 3), min(len(f) - 1, j + 3)
+    rise = f[lo:hi + 1] - f[lo - 1:hi]          # rise[m] = f[lo+m] − f[lo+m−1]
+    m = int(np.argmax(rise))
+    # the step lies between samples lo+m−1 and lo+m; a parabola through the rises
+    # around it puts it to a fraction of a sample
+    frac = 0.0
+    if 0 < m < len(rise) - 1:
+        a_, b_, c_ = rise[m - 1], rise[m], rise[m + 1]
+        den = a_ - 2 * b_ + c_
+        frac = 0.0 if den == 0 else float(np.clip(0.5 * (a_ - c_) / den, -0.5, 0.5))
+    pos = lo + m - 0.5 + frac
+    i0 = int(np.floor(pos))
+    t = pos - i0
+    return float(q[i0] + t * (q[min(i0 + 1, len(q) - 1)] - q[i0]))
+
+
+def _silhouette_edges(image, s_at: float, ux: float, uy: float, q_guess: float, r: float,
+                      c_in: np.ndarray) -> tuple[float | None, float | None]:
+    """The wire's two silhouette edges across it at s_at along u (None where a side
+    has no contrast): each where the colour, coming in from what lies beside the wire,
+    steps towards the insulation's. The first thing met coming in is the tube's edge,
+    so a stripe or shading inside it (which may leave one side out of the colour's
+    band) does not move the result."""
+    q = q_guess + np.arange(-2.2 * r, 2.2 * r + 0.01, 0.25)
+    px, py = s_at * ux - q * uy, s_at * uy + q * ux
+    c = _sample(image, px, py)
+    edges: list[float | None] = []
+    for side, sign in ((slice(None), -1.0), (slice(None, None, -1), 1.0)):
+        cs, qs = c[side], q[side]
+        bg = _median(cs[sign * (qs - q_guess) >= 1.7 * r], axis=0)   # this side's own
+        d = c_in - bg
+        n2 = float(d @ d)
+        e = None if n2 < EDGE_CONTRAST ** 2 else _edge_from((cs - bg) @ d / n2, qs)
+        edges.append(e if e is None or abs(e - q_guess) <= 1.8 * r else None)
+    return edges[0], edges[1]
+
+
+def _plausible(low, high, r) -> bool:
+    return low is not None and high is not None and 1.5 * r <= high - low <= 2.8 * r
+
+
+def _centre(low, high, half: float) -> float | None:
+    """The middle of the edges; with one edge seen (the other side lies against
+    something as dark or as bright as the wire: a fixture, a neighbour), that edge
+    and the half-width."""
+    if low is not None and high is not None:
+        return 0.5 * (low + high)
+    if low is not None:
+        return low + half
+    if high is not None:
+        return high - half
+    return None
+
+
+SECTIONS_R = (1.2, 2.0, 2.8, 3.6)   # where the silhouette is measured, radii behind the end
+
+
+def _silhouette_axis(image, ux, uy, q0, s_end, r, c_in):
+    """The wire's axis from its silhouette across it at SECTIONS_R behind the end, a
+    line fitted through the sections' centres: (ux, uy, q0, s_end) in the refined
+    frame (the mask's if not seen), and how sure it is: 1 with both edges seen at the
+    section nearest the end, less with one (its half-width measured at another
+    section, or else the nominal radius), less still from the mask alone."""
+    sections = [(s_end - k * r, _silhouette_edges(image, s_end - k * r, ux, uy, q0, r, c_in))
+                for k in SECTIONS_R]
+    widths = [hi - lo for _s, (lo, hi) in sections if _plausible(lo, hi, r)]
+    half = 0.5 * float(np.median(widths)) if widths else r + 0.25
+    near = sections[0][1]
+    if _plausible(*near, r):
+        sure = 1.0
+    elif near.count(None) == 1:
+        sure = ONE_EDGE_MEASURED_CONFIDENCE if widths else ONE_EDGE_CONFIDENCE
+    else:
+        return ux, uy, q0, s_end, MASK_AXIS_CONFIDENCE
+    pts = []
+    for s_at, (lo, hi) in sections:
+        if _plausible(lo, hi, r) or (lo is None) != (hi is None):
+            q = _centre(lo, hi, half)
+            pts.append((s_at * ux - q * uy, s_at * uy + q * ux))
+    pts = np.array(pts)
+    origin = pts[0]
+    end = np.array([s_end * ux - q0 * uy, s_end * uy + q0 * ux])   # before u turns
+    if len(pts) >= 2:
+        _mx, _my, ax, ay = principal_axis(pts[:, 0], pts[:, 1])
+        if ax * ux + ay * uy < 0:
+            ax, ay = -ax, -ay
+        if ax * ux + ay * uy > 0.9:      # within ~25° of the mask's: the same wire
+            ux, uy = ax, ay
+            origin = pts.mean(axis=0)
+    q_new = float(-origin[0] * uy + origin[1] * ux)
+    return ux, uy, q_new, float(end @ np.array([ux, uy])), sure
+
+
+def _insulation_between(image, f: np.ndarray, s: np.ndarray, s_from: float, s_to: float,
+                        ux, uy, q0, r, c_in) -> bool:
+    """Insulation runs on from s_from, where the mask narrowed, to the crossing at
+    s_to: the silhouette midway is a wire's width (a bare conductor is about half of
+    it, whatever its colour: tinned copper on white looks white when it saturates),
+    or, where the silhouette shows no edges, the colour on the way (f: 0 on the
+    insulation's colour, 1 on what lies beyond) stays the insulation's."""
+    low, high = _silhouette_edges(image, 0.5 * (s_from + s_to), ux, uy, q0, r, c_in)
+    if low is not None and high is not None:
+        return high - low >= 1.5 * r
+    span = (s >= s_from) & (s <= s_to - 0.3 * r)
+    return not (span.any() and float(f[span].mean()) > 0.15)
+
+
+def insulation_end(xs: np.ndarray, ys: np.ndarray, ex: float, ey: float, hint_x: float,
+                   hint_y: float, r: float, image: np.ndarray) -> Cap:
+    """The tip of the wire whose mask pixels (xs, ys) end near (ex, ey), heading
+    roughly (hint_x, hint_y); r its radius in pixels; `image` the normalised BGR
+    image the mask was segmented from (same pixel grid)."""
+    ux, uy = _direction(xs, ys, ex, ey, hint_x, hint_y, r)
+    along = xs * ux + ys * uy
+    across = -xs * uy + ys * ux
+    s_far = float(along.max())
+    body = (along >= s_far - 3.0 * r) & (along <= s_far - 1.2 * r)
+    if body.sum() < r:
+        body = along >= s_far - 3.0 * r
+    q0 = float(_median(across[body]))
+    near = np.abs(across - q0) <= 1.6 * r
+    # The mask's width across the centre line per unit step along it, over up to six
+    # radii back: a bare conductor in the colour's band can be three radii long. The
+    # insulation's width is the wider part's; it ends after the last step that wide.
+    back = SEARCH_BACK_R * r
+    bins = np.floor(along[near] - (s_far - back)).astype(int)
+    width = np.bincount(bins[bins >= 0], minlength=int(back) + 2).astype(float)
+    s_bins = s_far - back + np.arange(len(width)) + 0.5
+    seen = width > 0
+    w_body = (float(np.sort(width[seen])[int(0.75 * (seen.sum() - 1))]) if seen.any()
+              else 2.0 * r)
+    wide = np.nonzero(width >= NARROW * w_body)[0]
+    s_end = float(s_bins[wide[-1]]) + 0.5 if len(wide) else s_far
+    # the insulation's colour: the median over its section behind the end (the
+    # specular stripe is a minority of it)
+    sec = np.nonzero(body & near)[0][::3]     # every third pixel is plenty for a median
+    c_in = _median(_sample(image, xs[sec].astype(float), ys[sec].astype(float)), axis=0)
+    ux, uy, q0, s_end, axis_sure = _silhouette_axis(image, ux, uy, q0, s_end, r, c_in)
+    # the colour along the centre line and two lines a third of a radius either side
+    s = np.arange(s_end - r, s_end + 1.8 * r, 0.25)
+    outside = (s >= s_end + 0.8 * r) & (s <= s_end + 1.6 * r)
+    # the centre line's crossing is the tip; where it shows none, the mean of the side
+    # lines' stands in for it (an angled face crosses them symmetrically about the
+    # tip; a round one a little short)
+    found = []
+    for offsets in ((0.0,), (-r / 3.0, r / 3.0)):
+        for dq in offsets:
+            q = q0 + dq
+            px, py = s * ux - q * uy, s * uy + q * ux
+            hit = _crossing(_sample(image, px, py), s, c_in, outside, s_end - 0.5 * r)
+            if hit is not None:
+                found.append(hit)
+        if found:
+            break
+    # A crossing well beyond where the mask narrowed, over colour that is not quite the
+    # insulation's, is a bare conductor of about its colour (tinned copper on white):
+    # the insulation ended at the narrowing. (Over the insulation's own colour it is a
+    # mask narrowed by shading: black's, beside its stripe.)
+    found = [h for h in found if h[0] <= s_end + 0.6 * r
+             or _insulation_between(image, h[2], s, s_end, h[0], ux, uy, q0, r, c_in)]
+    if found:
+        s_tip = float(np.mean([h[0] for h in found]))
+        sharp = min(1.0, float(_median([h[1] for h in found])) / MIN_CONTRAST)
+    else:
+        s_tip, sharp = s_end, 0.3
+    tx, ty = s_tip * ux - q0 * uy, s_tip * uy + q0 * ux
+    along = xs * ux + ys * uy                 # in the silhouette's frame
+    near = np.abs(-xs * uy + ys * ux - q0) <= 1.6 * r
+    band = near & (along >= s_tip - r)
+    bxs, bys = xs[band], ys[band]
+    fill = min(1.0, len(bxs) / (0.5 * math.pi * r * r))
+    wire_like = 1.0 if 0.4 * 2 * r <= w_body <= 1.6 * 2 * r else 0.3
+    return Cap(float(tx), float(ty), ux, uy, bxs, bys, fill * sharp * wire_like * axis_sure)
