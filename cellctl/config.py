@@ -314,6 +314,10 @@ class SimConfig(_Strict):
     # rendered frames through the detector, or the projected true tips with noise
     service_vision: Literal["pipeline", "truth"] = "pipeline"
     scenario: Literal["exp1", "exp2", "exp3", "random"] = "random"  # of each cable
+    # how the simulated camera draws a `random` cable: the renderer's plain look, or a
+    # line's variety drawn from the seed (cut shapes, bare conductor, materials,
+    # shadows, labels, a neighbour's wire: sim_backend/scene_style.py)
+    scenes: Literal["classic", "varied"] = "classic"
     wire: SimWireConfig = SimWireConfig()
     gripper: SimGripperConfig = SimGripperConfig()
     groove: SimGrooveConfig = SimGrooveConfig()

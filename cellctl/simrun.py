@@ -68,7 +68,8 @@ def run(cfg: CellConfig, scenario: str, recipe_name: str | None = None, seed: in
     est = TipEstimator(len(recipe.wires), 1.0 / cam.fps)
     measure = None
     if vision == "pipeline":
-        measure = _pipeline_measure(cfg, recipe, sc.layout, world, ctrl, est, seed)
+        measure = _pipeline_measure(cfg, recipe, sc.layout, world, ctrl, est, seed,
+                                    scenario)
     feed = CameraFeed(world, cam.fps, cam.latency_s, cfg.sim.camera_latency_jitter_s,
                       cfg.sim.camera_noise_px, rng, sc.camera_faults, measure)
     tr = Trace()
@@ -180,14 +181,16 @@ def build_sim_loop(cfg: CellConfig, ctrl: TwoLevelController, cell: SimCell,
     return ControlLoop(ctrl, motion, gripper, wires, Supervisor(cfg, ctrl.robot.arm), rec)
 
 
-def _pipeline_measure(cfg: CellConfig, recipe, layout, world, ctrl, est, seed: int):
+def _pipeline_measure(cfg: CellConfig, recipe, layout, world, ctrl, est, seed: int,
+                      scenario: str = "random"):
     """Render the frame the camera exposes now and run the vision pipeline on it,
     tracking around the estimator's prediction, with the gripper masked where the
     encoders put it."""
     from cellctl.vision.pipeline import measurements
     from sim_backend.render import CameraRenderer
 
-    renderer = CameraRenderer(cfg, recipe, layout, seed=seed)
+    renderer = CameraRenderer(cfg, recipe, layout, seed=seed, style=scene_style(cfg, recipe,
+                                                                              scenario, seed))
     detector = sim_detector(cfg, recipe, renderer)
 
     def measure(t: float):
@@ -227,6 +230,16 @@ def _main_hil(args) -> int:
         for e in s["events"]:
             print(f"  {e['t']:7.3f}  {e['kind']:<10} {e['wire'] or ''}")
     return 0 if s["success"] else 1
+
+
+def scene_style(cfg: CellConfig, recipe, scenario: str, seed: int):
+    """How the simulated camera draws this cable: a `random` cable in the line's variety
+    when `sim.scenes` is `varied`, else the renderer's plain look (None)."""
+    if scenario != "random" or cfg.sim.scenes != "varied":
+        return None
+    from sim_backend.scene_style import for_cable
+
+    return for_cable(cfg, recipe, seed)
 
 
 def sim_detector(cfg: CellConfig, recipe, renderer):

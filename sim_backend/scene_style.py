@@ -164,3 +164,18 @@ def _neighbour_wire(rng: np.random.Generator, w: int, h: int, colors) -> Distrac
         pts.append(pts[-1] + length / n * np.array([np.cos(heading), np.sin(heading)]))
     bgr = tuple(int(v) for v in colors[int(rng.integers(0, len(colors)))])
     return Distractor("wire", tuple((float(x), float(y)) for x, y in pts), bgr)
+
+
+def for_cable(cfg, recipe, seed: int) -> SceneStyle:
+    """The varied scene of cable `seed` of `recipe`: its labels kept off the sheath,
+    the wires' reach and the grooves (a label over them is a stop, not a scene to
+    read). One construction site for `bench vision`, `cellctl sim random` and the
+    simulated service with `sim.scenes: varied`."""
+    grooves = np.array([w.groove_px for w in recipe.wires])
+    clear = (0.0, float(grooves[:, 1].min()) - 420.0, float(grooves[:, 0].max()) + 150.0,
+             float(grooves[:, 1].max()) + 320.0)
+    return SceneStyle.random(seed, len(recipe.wires),
+                             [tuple(w.display_rgb or (128, 128, 128))[::-1]
+                              for w in recipe.wires],
+                             size_px=(cfg.camera.width_px, cfg.camera.height_px),
+                             keep_clear_px=clear)

@@ -18,7 +18,10 @@ import numpy as np
 
 LIGHT_DIR = np.array([1.0, 1.0]) / math.sqrt(2.0)   # light falls towards +x, +y
 _SUB = 16                                           # cv2 fixed-point shift 4
-AA_GROWTH_PX = 1.05   # measured: a LINE_AA shape's half-way edge lies this far outside it
+# measured: the half-way edge of OpenCV's anti-aliased shapes lies this far outside their
+# geometry (a thick line's round cap; a filled polygon)
+LINE_AA_GROWTH_PX = 0.65
+POLY_AA_GROWTH_PX = 0.75
 RIM_CLEAR_PX = 2.0    # how far short of a cut face the dark rim stops
 
 
@@ -52,12 +55,13 @@ def _layer(img, pts, half: float, bgr, cut: str, angle: float) -> None:
     """One layer of the tube, `half` its half-width, ending at pts[-1] in `cut`."""
     th = max(1, round(2 * half))
     if cut == "round" or len(pts) < 2:
-        body = trim_end(pts, half)      # its round line cap reaches the tip on the axis
+        # its round line cap (anti-aliasing included) reaches the tip on the axis
+        body = trim_end(pts, half + LINE_AA_GROWTH_PX)
         if len(body) >= 2:
             cv2.polylines(img, [_fixed(body)], False, bgr, th, cv2.LINE_AA, shift=4)
         return
-    tip = pts[-1]
     u = end_direction(pts)
+    tip = pts[-1] - POLY_AA_GROWTH_PX * u     # its anti-aliased face then lies at the tip
     n = np.array([-u[1], u[0]])
     body = trim_end(pts, 2.0 * half)    # its round cap stays inside the quad below
     c = body[-1]
@@ -86,7 +90,7 @@ def draw_tube(img: np.ndarray, pts: np.ndarray, width_px: float, bgr, cut: str =
         u = end_direction(pts)
         cw = max(2, round(0.55 * width_px))
         # its round end (and the anti-aliasing) within the conductor's length
-        reach = conductor_px - 0.5 * cw - AA_GROWTH_PX   # < 0: all under the insulation
+        reach = conductor_px - 0.5 * cw - LINE_AA_GROWTH_PX   # < 0: under the insulation
         core = np.array([pts[-1] - 2.0 * half * u, pts[-1] + reach * u])
         dark = tuple(int(c * 0.55) for c in conductor_bgr)
         shine = tuple(int(min(255, c * 0.7 + 80)) for c in conductor_bgr)
@@ -96,15 +100,12 @@ def draw_tube(img: np.ndarray, pts: np.ndarray, width_px: float, bgr, cut: str =
         cv2.polylines(img, [_fixed(_stripe_offset(core, 0.15 * cw))], False, shine,
                       max(1, cw // 4), cv2.LINE_AA, shift=4)
     rim = tuple(int(c * 0.45) for c in bgr)
-    # OpenCV's anti-aliased shapes come out about a pixel larger than their geometry:
-    # the insulation is drawn that much short, so that its end lies at the tip
-    ins = trim_end(pts, AA_GROWTH_PX)
     # A cut face shows the insulation's colour to its edge: the rim is the tube's
     # silhouette along its sides (and around a round end), so it stops short of a
     # flat or angled face rather than darken its edge.
-    rim_end = ins if cut == "round" else trim_end(ins, RIM_CLEAR_PX)
-    _layer(img, rim_end, half + 1.0 - AA_GROWTH_PX, rim, cut, angle_rad)
-    _layer(img, ins, half - 1.0 - AA_GROWTH_PX, bgr, cut, angle_rad)
+    rim_end = pts if cut == "round" else trim_end(pts, RIM_CLEAR_PX)
+    _layer(img, rim_end, half + 0.5, rim, cut, angle_rad)
+    _layer(img, pts, half - 1.5, bgr, cut, angle_rad)
     hi = tuple(int(c + (255 - c) * 0.75 * highlight) for c in bgr)
     stripe = trim_end(_stripe_offset(pts, 0.22 * width_px), half + 1.5)
     if len(stripe) >= 2:

@@ -66,16 +66,10 @@ def _frames(cfg: CellConfig, n_cables: int, first_seed: int, varied: bool):
 
 
 def scene_style_for(cfg: CellConfig, recipe, seed: int):
-    """The varied scene of cable `seed`: its labels kept off the sheath, the wires'
-    reach and the grooves (a label over them is a stop, not a scene to read)."""
-    from sim_backend.scene_style import SceneStyle
+    """The varied scene of cable `seed` (sim_backend.scene_style.for_cable)."""
+    from sim_backend.scene_style import for_cable
 
-    grooves = np.array([w.groove_px for w in recipe.wires])
-    clear = (0.0, float(grooves[:, 1].min()) - 420.0, float(grooves[:, 0].max()) + 150.0,
-             float(grooves[:, 1].max()) + 320.0)
-    return SceneStyle.random(seed, len(recipe.wires),
-                             [tuple(w.display_rgb or (128, 128, 128))[::-1]
-                              for w in recipe.wires], keep_clear_px=clear)
+    return for_cable(cfg, recipe, seed)
 
 
 def run(cfg: CellConfig, cables: int = 10, repeats: int = 5, first_seed: int = 0,

@@ -68,7 +68,7 @@ class VisionProcess:
 
     # ---- per cable ----------------------------------------------------------------
     def _new_cable(self, cable_id: int, seed: int) -> None:
-        from cellctl.simrun import sim_detector
+        from cellctl.simrun import scene_style, sim_detector
         from drivers.camera_sim import SimCamera
         from sim_backend.render import CameraRenderer
         from sim_backend.scenarios import build
@@ -79,7 +79,9 @@ class VisionProcess:
         self.pending.clear()
         self.rng = np.random.default_rng([seed, 0xCA3E7A])
         if self.mode == "pipeline":
-            renderer = CameraRenderer(self.cfg, self.recipe, sc.layout, seed=seed)
+            renderer = CameraRenderer(self.cfg, self.recipe, sc.layout, seed=seed,
+                                      style=scene_style(self.cfg, self.recipe, self.scenario,
+                                                        seed))
             self.detector = sim_detector(self.cfg, self.recipe, renderer)
             self.camera = SimCamera(world=self.view, renderer=renderer, fps=self.cfg.camera.fps)
             self.camera.configure()

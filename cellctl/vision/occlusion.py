@@ -16,14 +16,15 @@ COVERED_END_CONFIDENCE = 0.3
 
 def end_covered(others: np.ndarray, own: np.ndarray, tx: float, ty: float, ux: float,
                 uy: float, r: float) -> bool:
-    """Another wire lies just beyond the end cap at (tx, ty) (direction u, radius r):
-    probes 1–10 px past the cap's front, on the axis and r/2 either side. A covering
+    """Another wire lies just beyond the end at (tx, ty) (the insulation's end on the
+    axis; direction u, radius r): probes 1–10 px past it, on the axis and r/2 either
+    side. A covering
     tube shows few pixels in its own colour's band near its edge — a dark rim, then
     its shading, then a highlight — so the probes reach across it."""
     h, w = others.shape
     hits = 0
     for k in (1.0, 2.5, 4.0, 6.0, 8.0, 10.0):
-        fx, fy = tx + (r + k) * ux, ty + (r + k) * uy
+        fx, fy = tx + k * ux, ty + k * uy
         for s in (-0.5 * r, 0.0, 0.5 * r):
             x, y = round(fx - s * uy), round(fy + s * ux)
             if 0 <= x < w and 0 <= y < h and others[y, x] and not own[y, x]:

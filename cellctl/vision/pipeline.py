@@ -189,39 +189,48 @@ class WireDetector:
         lab = cv2.cvtColor(norm, cv2.COLOR_BGR2Lab)
         raw = [self._clean(cv2.inRange(lab, lo, hi), g, scale=2) for lo, hi in self._bounds]
         union_raw = np.bitwise_or.reduce(raw) if raw else np.zeros(lab.shape[:2], np.uint8)
-        gripper = self._gripper_disk(lab.shape[:2], g)
-        masks = {}
-        union = np.zeros(lab.shape[:2], np.uint8)
-        for i, m in enumerate(raw):
-            masks[i] = wire_evidence(m, self.r_bin, cv2.bitwise_and(union_raw, cv2.bitwise_not(m)))
-            union |= masks[i]
-        self._locate_sheath(lab, union)
-        lying = lying_wires(union, self.r_bin)   # what may lie over a wire's end
+        self._locate_sheath(lab, union_raw)
+        # Only the box around what is in the wires' colours (and the sheath exit and the
+        # gripper) is searched: the rest of the frame is table.
+        start = (self.sheath_px - 0.5) / 2.0
+        x0, y0, x1, y1 = _search_box(union_raw, start, g, self.grip_r_bin,
+                                     pad=int(3 * CELL + 8 * self.r_bin))
+        origin = np.array([x0, y0], float)
+        raw = [np.ascontiguousarray(m[y0:y1, x0:x1]) for m in raw]
+        union_raw = np.ascontiguousarray(union_raw[y0:y1, x0:x1])
+        norm = np.ascontiguousarray(norm[y0:y1, x0:x1])
+        g_box = None if g is None else np.asarray(g, float) - origin
+        gripper = self._gripper_disk(union_raw.shape, g_box)
+        lying = lying_wires(union_raw, self.r_bin)   # what may lie over a wire's end
         out = {}
         for i in todo:
             # what may lie over this wire: the other wires, the gripper
-            cover = cv2.bitwise_and(union, cv2.bitwise_not(masks[i]))
+            cover = cv2.bitwise_and(union_raw, cv2.bitwise_not(raw[i]))
+            mask = wire_evidence(raw[i], self.r_bin, cover)
             if gripper is not None:
                 cover |= gripper
-            end = free_end(masks[i], (self.sheath_px - 0.5) / 2.0, cover)
+            end = free_end(mask, start - origin, cover)
             if end is None:
                 out[i] = WireTip(self.colors.wires[i].name, None, None, False, 0.0)
                 continue
             (ex, ey), back = end
-            if g is not None and math.hypot(ex - g[0], ey - g[1]) <= (
+            if g_box is not None and math.hypot(ex - g_box[0], ey - g_box[1]) <= (
                     self.grip_r_bin + 2.0 * CELL):
                 # the wire's path ends at the gripper's silhouette: it runs on under it
                 out[i] = WireTip(self.colors.wires[i].name, 2.0 * g[0] + 0.5,
                                  2.0 * g[1] + 0.5, True, 0.5, at_gripper=True)
                 continue
-            out[i] = self._refine_end(i, masks[i], norm, ex, ey, back, g, others=lying)
+            out[i] = self._refine_end(i, mask, norm, ex, ey, back, g_box, others=lying,
+                                      origin=origin)
         return out
 
     def _refine_end(self, i: int, m: np.ndarray, norm: np.ndarray, ex: float, ey: float,
-                    back, g, others: np.ndarray | None = None) -> WireTip:
+                    back, g, others: np.ndarray | None = None, origin=(0.0, 0.0)) -> WireTip:
         """The sub-pixel tip from the binned mask around the free end found on the grid;
         the path's last steps give the heading (they may be a jump across a gap, so
-        only as a hint: the wire's own pixels give the direction)."""
+        only as a hint: the wire's own pixels give the direction). `origin`: where the
+        mask's pixel (0, 0) lies on the binned frame."""
+        ox, oy = origin
         name = self.colors.wires[i].name
         r = self.r_bin
         half = int(3 * CELL + 7 * r)     # the tip may lie six radii behind (tip.py)
@@ -234,12 +243,12 @@ class WireDetector:
         conf = end.fill
         if g is not None and touches(end.band_xs, end.band_ys, g[0], g[1],
                                      self.grip_r_bin + 1.5):
-            return WireTip(name, 2.0 * g[0] + 0.5, 2.0 * g[1] + 0.5, True, 0.6 * conf,
-                           at_gripper=True)
+            return WireTip(name, 2.0 * (g[0] + ox) + 0.5, 2.0 * (g[1] + oy) + 0.5, True,
+                           0.6 * conf, at_gripper=True)
         if others is not None and under_another_wire(others, m, end.tx, end.ty, end.ux,
                                                      end.uy, r, end.band_xs, end.band_ys):
             conf *= COVERED_END_CONFIDENCE
-        return WireTip(name, 2.0 * end.tx + 0.5, 2.0 * end.ty + 0.5, True, conf)
+        return WireTip(name, 2.0 * (end.tx + ox) + 0.5, 2.0 * (end.ty + oy) + 0.5, True, conf)
 
     def _track(self, image, i: int, p, g) -> WireTip | None:
         if g is not None:
@@ -358,13 +367,18 @@ class WireDetector:
             if math.hypot(np.ptp(exs), np.ptp(eys)) > 5.0 * r:
                 return None
             ex, ey = float(exs.mean()), float(eys.mean())
-        else:  # the whole wire end lies inside: aim from the sheath
-            ex = (self.sheath_px[0] - off) / scale - ox
-            ey = (self.sheath_px[1] - off) / scale - oy
-        # The end: the piece's pixel farthest from the entry, heading away from it.
-        far = int(np.argmax((xs - ex) ** 2 + (ys - ey) ** 2))
+            # The end: the piece's pixel farthest from the entry, heading away from it.
+            far = int(np.argmax((xs - ex) ** 2 + (ys - ey) ** 2))
+        else:
+            # The whole piece lies inside (a bit of wire seen between a cover and its
+            # end): of its two extremities, the one nearer the predicted tip, heading
+            # away from the other.
+            far, other = _extremities(xs, ys, px, py)
+            ex, ey = float(xs[other]), float(ys[other])
         fx, fy = float(xs[far]), float(ys[far])
         end = insulation_end(xs, ys, fx, fy, fx - ex, fy - ey, r, norm)
+        if len(end.band_xs) == 0:
+            return None
         bx, by = end.band_xs.mean(), end.band_ys.mean()
         # the wire runs on past the window's edge: the tip is not in this window
         gaps = [d for d, side in ((bx, left), (by, top), (ww - 1 - bx, right),
@@ -384,6 +398,33 @@ class WireDetector:
             conf *= COVERED_END_CONFIDENCE
         return WireTip(name, scale * (end.tx + ox) + off, scale * (end.ty + oy) + off, True,
                        conf)
+
+
+def _search_box(mask: np.ndarray, start, g, grip_r: float, pad: int) -> tuple[int, int, int, int]:
+    """(x0, y0, x1, y1): the box around the mask's pixels, the sheath exit `start` and
+    the gripper's disk, grown by `pad` and clipped to the mask."""
+    h, w = mask.shape
+    x, y, bw, bh = cv2.boundingRect(mask)
+    xs, ys = [float(start[0])], [float(start[1])]
+    if bw and bh:
+        xs += [x, x + bw]
+        ys += [y, y + bh]
+    if g is not None:
+        xs += [g[0] - grip_r, g[0] + grip_r]
+        ys += [g[1] - grip_r, g[1] + grip_r]
+    return (max(0, int(min(xs)) - pad), max(0, int(min(ys)) - pad),
+            min(w, int(max(xs)) + pad + 1), min(h, int(max(ys)) + pad + 1))
+
+
+def _extremities(xs: np.ndarray, ys: np.ndarray, px: float, py: float) -> tuple[int, int]:
+    """(index of the piece's extremity nearer (px, py), index of the other): the pixel
+    farthest from the centroid, and the pixel farthest from that one."""
+    cx, cy = xs.mean(), ys.mean()
+    a = int(np.argmax((xs - cx) ** 2 + (ys - cy) ** 2))
+    b = int(np.argmax((xs - xs[a]) ** 2 + (ys - ys[a]) ** 2))
+    if (xs[a] - px) ** 2 + (ys[a] - py) ** 2 <= (xs[b] - px) ** 2 + (ys[b] - py) ** 2:
+        return a, b
+    return b, a
 
 
 def measurements(tips: list[WireTip], min_confidence: float = 0.0,

@@ -151,19 +151,29 @@ def _silhouette_edges(image, s_at: float, ux: float, uy: float, q_guess: float, 
     q = q_guess + np.arange(-2.2 * r, 2.2 * r + 0.01, 0.25)
     px, py = s_at * ux - q * uy, s_at * uy + q * ux
     c = _sample(image, px, py)
-    edges: list[float | None] = []
+    found: list[tuple[float | None, float | None]] = []   # (strict, weak) per side
     for side, sign in ((slice(None), -1.0), (slice(None, None, -1), 1.0)):
         cs, qs = c[side], q[side]
         bg = _median(cs[sign * (qs - q_guess) >= 1.7 * r], axis=0)   # this side's own
         d = c_in - bg
         n2 = float(d @ d)
-        e = None if n2 < EDGE_CONTRAST ** 2 else _edge_from((cs - bg) @ d / n2, qs)
-        edges.append(e if e is None or abs(e - q_guess) <= 1.8 * r else None)
-    return edges[0], edges[1]
+        e = None if n2 < MIN_CONTRAST ** 2 else _edge_from((cs - bg) @ d / n2, qs)
+        e = e if e is None or abs(e - q_guess) <= 1.8 * r else None
+        found.append((e if n2 >= EDGE_CONTRAST ** 2 else None, e))
+    (low, low_weak), (high, high_weak) = found
+    # A side against something nearly as dark as the wire (black on the fixture) has a
+    # weak edge: taken only where it makes the wire's width with the other side's.
+    if low is None and high is not None and _plausible(low_weak, high, r, tight=True):
+        low = low_weak
+    if high is None and low is not None and _plausible(low, high_weak, r, tight=True):
+        high = high_weak
+    return low, high
 
 
-def _plausible(low, high, r) -> bool:
-    return low is not None and high is not None and 1.5 * r <= high - low <= 2.8 * r
+def _plausible(low, high, r, tight: bool = False) -> bool:
+    """Edges a wire's width apart (within its diameter's spread and the rims)."""
+    lo, hi = (1.8 * r, 2.6 * r) if tight else (1.5 * r, 2.8 * r)
+    return low is not None and high is not None and lo <= high - low <= hi
 
 
 def _centre(low, high, half: float) -> float | None:
@@ -262,7 +272,10 @@ def insulation_end(xs: np.ndarray, ys: np.ndarray, ex: float, ey: float, hint_x:
     # specular stripe is a minority of it)
     sec = np.nonzero(body & near)[0][::3]     # every third pixel is plenty for a median
     c_in = _median(_sample(image, xs[sec].astype(float), ys[sec].astype(float)), axis=0)
-    ux, uy, q0, s_end, axis_sure = _silhouette_axis(image, ux, uy, q0, s_end, r, c_in)
+    # twice: the second pass measures straight across the wire, whatever the first
+    # direction (from the mask) was, so that the result does not depend on it
+    for _ in range(2):
+        ux, uy, q0, s_end, axis_sure = _silhouette_axis(image, ux, uy, q0, s_end, r, c_in)
     # the colour along the centre line and two lines a third of a radius either side
     s = np.arange(s_end - r, s_end + 1.8 * r, 0.25)
     outside = (s >= s_end + 0.8 * r) & (s <= s_end + 1.6 * r)

@@ -1,0 +1,128 @@
+"""A line's variety in the simulated camera, and the detector on it (issue 11).
+
+The renderer: every cut shape ends its insulation at the world's tip; bare conductor
+is drawn beyond it; the per-seed style covers every cut, fixture, metal and
+distractor. The detector: on varied scenes it reports no tip confidently on something
+else, finds flat and angled ends on their insulation's end (the old cap model put them
+9–10 px inside), and does not take bright jaws or tinned copper for white insulation.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from cellctl.bench.vision import cable_lens, scene_style_for
+from cellctl.vision.colors import ColorTable
+from cellctl.vision.pipeline import WireDetector
+from sim_backend.render import CameraRenderer, Lighting
+from sim_backend.scenarios import build
+from sim_backend.scene_style import CUTS, FIXTURE_DARK, JAWS, SceneStyle
+from sim_backend.tube import draw_tube
+from sim_backend.world import SimWorld
+
+TABLE = 116
+
+
+def _axis_edge(img: np.ndarray, row: int, x_from: int, x_to: int, inside: float) -> float:
+    """Where the grey level along a row first crosses halfway from `inside` to the
+    table, scanning right (sub-pixel, linear between pixels)."""
+    prof = img[row, x_from:x_to].mean(axis=1)
+    f = (prof - inside) / (TABLE - inside)
+    k = int(np.nonzero(f >= 0.5)[0][0])
+    return x_from + k - 1 + (0.5 - f[k - 1]) / (f[k] - f[k - 1])
+
+
+@pytest.mark.parametrize("cut", CUTS)
+def test_every_cut_ends_its_insulation_at_the_tip(cut):
+    img = np.full((100, 200, 3), TABLE, np.uint8)
+    tip_x = 150.3
+    draw_tube(img, np.array([[20.0, 50.0], [100.0, 50.0], [tip_x, 50.0]]), 20.0,
+              (28, 28, 30), cut, 0.4, highlight=0.0)
+    assert _axis_edge(img, 50, 130, 170, 28.0) == pytest.approx(tip_x, abs=0.3)
+
+
+def test_bare_conductor_is_drawn_beyond_the_insulation():
+    img = np.full((100, 200, 3), TABLE, np.uint8)
+    draw_tube(img, np.array([[20.0, 50.0], [100.0, 50.0], [140.0, 50.0]]), 20.0,
+              (35, 30, 200), "flat", 0.0, highlight=0.0, conductor_px=24.0,
+              conductor_bgr=(62, 118, 192))
+    assert tuple(img[50, 136]) == (35, 30, 200)           # insulation up to the tip
+    assert abs(int(img[53, 150][0]) - 62) < 12 and abs(int(img[53, 150][2]) - 192) < 12
+    assert (img[50, 168] == TABLE).all()                  # and no further than its length
+    assert (img[38, 150] == TABLE).all()                  # half as wide as the wire
+
+
+def test_random_styles_cover_the_variety():
+    colors = [(35, 30, 200), (228, 232, 232), (60, 150, 35), (30, 28, 28)]
+    styles = [SceneStyle.random(s, 4, colors) for s in range(60)]
+    assert {c for st in styles for c in st.cuts} == set(CUTS)
+    assert any(st.copper(0) > 0 for st in styles) and any(st.copper(0) == 0 for st in styles)
+    assert {st.fixture == FIXTURE_DARK for st in styles} == {True, False}
+    assert {st.jaws_bgr for st in styles} >= {JAWS["bright"], JAWS["dark"]}
+    kinds = {d.kind for st in styles for d in st.distractors}
+    assert kinds == {"label", "wire"}
+    assert any(st.shadow > 0 for st in styles) and len({st.diameter_scale for st in styles}) > 50
+    # a seed is a style: the same cable looks the same each time
+    assert SceneStyle.random(7, 4, colors) == SceneStyle.random(7, 4, colors)
+
+
+TWO_LIGHTS = (Lighting(), Lighting(gain=1.3, noise_dn=3.0))
+
+
+def _varied_frames(cfg, seeds, lights=TWO_LIGHTS):
+    recipe = cfg.load_recipe()
+    for seed in seeds:
+        layout = build("random", cfg, recipe, seed).layout
+        style = scene_style_for(cfg, recipe, seed)
+        cable_cfg = cfg.model_copy(update={"camera": cfg.camera.model_copy(
+            update={"distortion": cable_lens(seed)})})
+        world = SimWorld(cable_cfg, recipe, layout, seed=seed)
+        for k, light in enumerate(lights):
+            r = CameraRenderer(cable_cfg, recipe, layout, seed=100 * seed + k, lighting=light,
+                               style=style)
+            yield cable_cfg, recipe, style, r.render(world, 0.0)
+
+
+@pytest.fixture(scope="module")
+def varied(cfg):
+    """Tips over six varied cables not used while tuning (2100–2105), two lightings."""
+    rows = []
+    for cable_cfg, recipe, style, f in _varied_frames(cfg, range(2100, 2106)):
+        det = WireDetector.from_config(cable_cfg, recipe, colors=ColorTable.from_recipe(recipe))
+        for i, t in enumerate(det.detect(f.image)):
+            if f.truth.covered[i]:
+                continue
+            u, v = f.truth.tips_px[i]
+            e = math.hypot(t.x - u, t.y - v) if t.visible else math.inf
+            rows.append((style.cut(i)[0], t.confidence, e))
+    return rows
+
+
+def test_no_confident_tip_on_something_else(cfg, varied):
+    sure = [e for _cut, c, e in varied if c >= cfg.vision.min_confidence]
+    assert len(sure) >= 0.75 * len(varied)          # most tips are reported as sure
+    assert max(sure) <= 5.0
+    assert math.sqrt(np.mean(np.square(sure))) <= 1.5
+
+
+def test_flat_and_angled_ends_are_found_on_their_insulation(cfg, varied):
+    cut_ends = [e for cut, c, e in varied if cut != "round" and c >= cfg.vision.min_confidence]
+    assert len(cut_ends) >= 10 and np.median(cut_ends) <= 1.5
+
+
+def test_bright_jaws_in_a_still_image_are_not_a_white_tip(cfg):
+    """A bright metal gripper in view and no pose given (a still image): white's tip is
+    not reported with confidence on the jaws."""
+    recipe = cfg.load_recipe()
+    layout = build("random", cfg, recipe, 5).layout
+    world = SimWorld(cfg, recipe, layout, seed=5)
+    style = SceneStyle(jaws_bgr=JAWS["bright"], body_bgr=(206, 208, 210))
+    f = CameraRenderer(cfg, recipe, layout, seed=5, style=style).render(world, 0.0)
+    det = WireDetector.from_config(cfg, recipe, colors=ColorTable.from_recipe(recipe))
+    white = det.detect(f.image)[recipe.colors.index("white")]
+    tool = f.truth.tool_px
+    on_jaws = white.visible and math.hypot(white.x - tool[0], white.y - tool[1]) < 60
+    assert not (on_jaws and white.confidence >= cfg.vision.min_confidence)
+    u, v = f.truth.tips_px[recipe.colors.index("white")]
+    assert white.visible and math.hypot(white.x - u, white.y - v) < 3.0
