@@ -125,7 +125,8 @@ def _cmd_bench(args) -> int:
     else:
         from cellctl.bench import loop as b
 
-        res = b.run(args.config, duration_s=args.duration)
+        res = (b.run_hil(None if args.config == str(DEFAULT_CONFIG) else args.config)
+               if args.hil else b.run(args.config, duration_s=args.duration))
     print(json.dumps(res) if args.json else b.render(res))
     return 0
 
@@ -274,6 +275,9 @@ def _add_bench(sub) -> None:
                          help="the 1 kHz loop under the simulated service, and a C loop")
     bl.add_argument("--duration", type=_seconds(1.0, 3600.0), default=10.0,
                     help="seconds for the Python loop, and as many for the C loop (1..3600)")
+    bl.add_argument("--hil", action="store_true",
+                    help="over HIL (config/hil.yaml unless --config): the service's loop with "
+                    "the device drivers for one exp1 cable, no C loop")
     by = bsub.add_parser("cycle", parents=[common], help="the closed loop over many seeds")
     by.add_argument("--seeds", type=_count(1, 1_000_000), default=200,
                     help="cables (seeds) to run")

@@ -20,6 +20,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 from cellctl.config import REPO_ROOT, load_config
@@ -53,27 +54,26 @@ def start_server(config: str, scenario: str, seed: int, env: dict[str, str],
     return p
 
 
-def run(scenario: str, seed: int = 0, config: str | None = None) -> dict:
-    config = str(config or HIL_CONFIG)
-    cfg = load_config(config)
-    recipe = cfg.load_recipe()
+@contextmanager
+def hil_service(config: str, scenario: str, seed: int, log):
+    """The HIL server as a child process and, started against it, the service with the
+    config's device drivers for one cable: yields (service, commissioning time s, the
+    world's summary — filled with the server's events once both have stopped)."""
     port = free_port()
     camera = f"cellctl_hil_{os.getpid()}_{secrets.token_hex(2)}"
     env = hil_environ(port, camera)
-    lines: list[dict] = []
-    wall0 = time.perf_counter()
+    world: dict = {}
     with tempfile.TemporaryDirectory() as tmp:
-        events_file = str(Path(tmp) / "events.json")
-        server = start_server(config, scenario, seed, env, events_file)
+        events_file = Path(tmp) / "events.json"
+        server = start_server(config, scenario, seed, env, str(events_file))
         try:
             svc = CellService(ServiceOptions(config_path=config, environ={**os.environ, **env},
-                                             cables=1, first_seed=seed, log=lines.append,
+                                             cables=1, first_seed=seed, log=log,
                                              data_dir=tmp))
             t_start = time.perf_counter()
             svc.start()
-            commissioning_s = time.perf_counter() - t_start
             try:
-                svc.produce()
+                yield svc, time.perf_counter() - t_start, world
             finally:
                 svc.shutdown()
         finally:
@@ -82,7 +82,18 @@ def run(scenario: str, seed: int = 0, config: str | None = None) -> dict:
                 server.wait(10)
             except subprocess.TimeoutExpired:
                 server.kill()
-        world = json.loads(Path(events_file).read_text()) if Path(events_file).exists() else {}
+            if events_file.exists():      # written by the server as it stops
+                world.update(json.loads(events_file.read_text()))
+
+
+def run(scenario: str, seed: int = 0, config: str | None = None) -> dict:
+    config = str(config or HIL_CONFIG)
+    cfg = load_config(config)
+    recipe = cfg.load_recipe()
+    lines: list[dict] = []
+    wall0 = time.perf_counter()
+    with hil_service(config, scenario, seed, lines.append) as (svc, commissioning_s, world):
+        svc.produce()
     rec = svc.records[0] if svc.records else None
     events = list(world.get("events", []))
     if rec is not None and rec.outcome == "done":

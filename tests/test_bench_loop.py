@@ -22,3 +22,17 @@ def test_bench_loop_prints_both_loops_with_the_same_keys():
     assert d["bench"] == "loop" and keys <= set(d["python"]) and keys <= set(d["c"])
     assert d["ticks"]["python"] > 500 and d["ticks"]["c"] == 2000
     assert d["compute_us"]["median"] is not None
+
+
+def test_bench_loop_over_hil_reports_the_service_loop_and_late_drive_cycles(root):
+    """`bench loop --hil`: the loop of the service with the device drivers against the
+    HIL server, over one exp1 cable; no C loop (it would stop the drives)."""
+    r = subprocess.run([sys.executable, "-m", "cellctl.cli", "bench", "loop", "--hil",
+                        "--json"], capture_output=True, text=True, timeout=180, cwd=root)
+    assert r.returncode == 0, r.stderr[-1500:]
+    d = json.loads(r.stdout)
+    assert d["bench"] == "loop" and d["c"] is None and d["ticks"]["python"] > 1000
+    assert {"p50_us", "p99_us", "late"} <= set(d["python"])
+    hil = d["hil"]
+    assert hil["scenario"] == "exp1" and hil["commissioning_s"] > 0
+    assert isinstance(hil["late_device_cycles"], int) and hil["cable"] is not None

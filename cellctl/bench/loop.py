@@ -122,6 +122,43 @@ def run(config_path: str | None, duration_s: float = 10.0, environ=None,
     }
 
 
+def run_hil(config_path: str | None = None, scenario: str = "exp1", seed: int = 0) -> dict:
+    """The 1 kHz loop over HIL (config/hil.yaml): the service with the device drivers
+    against the simulated cell served as CANopen devices, for the whole of one cable.
+    Only the Python loop: pausing it for the C loop would stop the SYNCs and the master's
+    heartbeat, and the drives would rightly stop (their consumer heartbeat)."""
+    from cellctl import hilrun
+
+    config = str(config_path or hilrun.HIL_CONFIG)
+    keys = ("late_hist", "compute_hist", "period_hist", "work_hist")
+    with hilrun.hil_service(config, scenario, seed, lambda _line: None) as (
+            svc, commissioning_s, _world):
+        tm = svc.ch.timing
+        period_us = round(1e6 / svc.cfg.loop.rate_hz)
+        h0 = {k: tm.field(k).copy() for k in keys}
+        t0 = time.perf_counter()
+        svc.produce()
+        duration_s = time.perf_counter() - t0
+        h = {k: tm.field(k) - h0[k] for k in keys}
+        py_fifo = bool(svc.state("rt_fifo"))
+    rec = svc.records[0] if svc.records else None
+    comp, work = hist_stats(h["compute_hist"]), hist_stats(h["work_hist"])
+    return {
+        "bench": "loop", "duration_s": round(duration_s, 2), "windows": 1,
+        "python": hist_stats(h["late_hist"]), "c": None,
+        "period_jitter": {"python": hist_stats(_jitter_hist(h["period_hist"], period_us)),
+                          "c": None},
+        "compute_us": {"median": comp["p50_us"], "p99": comp["p99_us"], "max": comp["max_us"]},
+        "tick_work_us": {"median": work["p50_us"], "p99": work["p99_us"]},
+        "ticks": {"python": int(h["late_hist"].sum()), "c": 0},
+        "sched_fifo": {"python": py_fifo, "c": None},
+        "cables_done": int(rec is not None and rec.outcome == "done"), "vision": "pipeline",
+        "hil": {"scenario": scenario, "seed": seed, "commissioning_s": round(commissioning_s, 3),
+                "late_device_cycles": rec.late_device if rec else None,
+                "cable": rec.outcome if rec else None},
+    }
+
+
 def render(res: dict) -> str:
     def row(name: str, d: dict) -> str:
         return (f"  {name:<8} p50 {d['p50_us']:>7.1f}  p99 {d['p99_us']:>7.1f}  "
@@ -129,14 +166,27 @@ def render(res: dict) -> str:
                 f"late >1 ms: {d['late']}")
 
     c = res["compute_us"]
+    hil = res.get("hil")
+    if hil is not None:
+        head = (f"loop bench over HIL: one {hil['scenario']} cable ({hil['cable']}), "
+                f"{res['duration_s']:.1f} s, {res['ticks']['python']} ticks; commissioning "
+                f"{hil['commissioning_s']:.2f} s; late drive cycles (a drive's TPDO not yet "
+                f"in at its tick, counted per drive) {hil['late_device_cycles']}; no C loop "
+                f"over HIL (pausing the loop would stop the drives)")
+    else:
+        head = (f"loop bench: {res['duration_s']:.0f} s each in {res['windows']} alternating "
+                f"windows, {res['ticks']['python']} Python and {res['ticks']['c']} C ticks, "
+                f"under the simulated service ({res['vision']} vision, {res['cables_done']} "
+                f"cables done)")
+    rows = [("python", res["python"], res["period_jitter"]["python"])]
+    if res["c"] is not None:
+        rows.append(("c", res["c"], res["period_jitter"]["c"]))
     return "\n".join([
-        f"loop bench: {res['duration_s']:.0f} s each in {res['windows']} alternating windows, "
-        f"{res['ticks']['python']} Python and {res['ticks']['c']} C ticks, under the simulated "
-        f"service ({res['vision']} vision, {res['cables_done']} cables done)",
+        head,
         "wake-up lateness after the absolute deadline",
-        row("python", res["python"]), row("c", res["c"]),
+        *[row(name, late) for name, late, _j in rows],
         "period jitter |period - 1 ms|",
-        row("python", res["period_jitter"]["python"]), row("c", res["period_jitter"]["c"]),
+        *[row(name, jit) for name, _l, jit in rows],
         f"compute per tick (read + controller + write incl. MuJoCo step): median "
         f"{c['median']:.0f} µs, p99 {c['p99']:.0f} µs; whole tick's work median "
         f"{res['tick_work_us']['median']:.0f} µs",
