@@ -117,7 +117,7 @@ def _cmd_bench(args) -> int:
 
         res = b.run(args.config, recipe=args.recipe or cfg.recipe, seeds=args.seeds,
                     scenario=args.scenario, jobs=args.jobs, vision=args.vision,
-                    first_seed=args.first_seed)
+                    first_seed=args.first_seed, scenes=args.scenes)
     elif args.what == "service":
         from cellctl.bench import service as b
 
@@ -290,6 +290,9 @@ def _add_bench(sub) -> None:
     by.add_argument("--force-jobs", action="store_true", help="allow more jobs than CPUs")
     by.add_argument("--vision", default="truth", choices=["truth", "pipeline"],
                     help="the simulator's tips, or rendered frames through the detector")
+    by.add_argument("--scenes", default=None, choices=["classic", "varied"],
+                    help="how a random cable is drawn for --vision pipeline (default: the "
+                    "config's sim.scenes): the plain look, or a line's variety")
     bs = bsub.add_parser("service", parents=[common],
                          help="cellctl run as the line sees it: cables/h, REST latency under "
                          "load, the loop's lateness, Zenoh latency")

@@ -141,3 +141,25 @@ def test_sim_json_reports_each_wires_seat_error(cfg):
     for w in se:
         assert 0 <= w["px"] < 2 * cfg.controller.delta_I_px
         assert abs(w["mm"] - w["px"] / px_per_mm) < 0.1 * w["px"] / px_per_mm + 1e-3
+
+
+def test_varied_scenes_draw_random_cables_in_a_lines_variety(cfg, root):
+    """`sim.scenes: varied` (or `bench cycle --scenes varied`) draws a random cable in
+    its seed's style; the paper's scenes and `classic` keep the plain look."""
+    from cellctl.simrun import scene_style
+    from sim_backend.scene_style import SceneStyle
+
+    recipe = cfg.load_recipe()
+    varied = cfg.model_copy(update={"sim": cfg.sim.model_copy(update={"scenes": "varied"})})
+    assert scene_style(cfg, recipe, "random", 3) is None
+    assert scene_style(varied, recipe, "exp1", 3) is None
+    style = scene_style(varied, recipe, "random", 3)
+    assert isinstance(style, SceneStyle) and style == scene_style(varied, recipe, "random", 3)
+    assert style != scene_style(varied, recipe, "random", 4)
+    r = subprocess.run([sys.executable, "-m", "cellctl.cli", "bench", "cycle", "--vision",
+                        "pipeline", "--scenes", "varied", "--seeds", "1", "--first-seed",
+                        "43001", "--json"], capture_output=True, text=True, cwd=root,
+                       timeout=300)
+    assert r.returncode == 0, r.stderr[-1500:]
+    d = json.loads(r.stdout)
+    assert d["scenes"] == "varied" and d["vision"] == "pipeline" and d["seeds"] == 1

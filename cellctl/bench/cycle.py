@@ -18,10 +18,13 @@ from cellctl.config import load_config
 
 
 def _one(args) -> dict:
-    config_path, scenario, recipe, seed, vision = args
+    config_path, scenario, recipe, seed, vision, scenes = args
     from cellctl.simrun import run
 
-    s = run(load_config(config_path), scenario, recipe, seed, vision=vision).summary
+    cfg = load_config(config_path)
+    if scenes is not None:
+        cfg = cfg.model_copy(update={"sim": cfg.sim.model_copy(update={"scenes": scenes})})
+    s = run(cfg, scenario, recipe, seed, vision=vision).summary
     unseated_without_fault = (not s["success"]) and not any(
         e["kind"] == "fault" for e in s["events"])
     return {"seed": seed, "success": s["success"], "cycle_time_s": s["cycle_time_s"],
@@ -31,10 +34,12 @@ def _one(args) -> dict:
 
 
 def run(config_path: str, recipe: str = "usb4", seeds: int = 200, scenario: str = "random",
-        jobs: int = 1, first_seed: int = 0, vision: str = "truth") -> dict:
+        jobs: int = 1, first_seed: int = 0, vision: str = "truth",
+        scenes: str | None = None) -> dict:
+    """`scenes` (classic | varied) replaces the config's `sim.scenes` when given."""
     if vision not in ("truth", "pipeline"):
         raise ValueError(f"--vision must be truth or pipeline, not {vision!r}")
-    tasks = [(config_path, scenario, recipe, s, vision)
+    tasks = [(config_path, scenario, recipe, s, vision, scenes)
              for s in range(first_seed, first_seed + seeds)]
     if jobs > 1:
         with ProcessPoolExecutor(max_workers=jobs) as ex:
@@ -48,6 +53,7 @@ def run(config_path: str, recipe: str = "usb4", seeds: int = 200, scenario: str 
     return {
         "bench": "cycle", "recipe": recipe, "scenario": scenario, "seeds": seeds,
         "first_seed": first_seed, "vision": vision,
+        "scenes": scenes or load_config(config_path).sim.scenes,
         "success_rate": round(len(ok) / len(rows), 4),
         "cycle_time_s": {"median": round(med, 3), "p95": round(float(np.percentile(ct, 95)), 3),
                          "max": round(float(np.max(ct)), 3)},
@@ -73,8 +79,9 @@ def _seat_stats(errors_mm: list[float]) -> dict:
 def render(res: dict) -> str:
     c = res["cycle_time_s"]
     se = res["seat_error_mm"]
+    scenes = f", {res['scenes']} scenes" if res["vision"] == "pipeline" else ""
     lines = [f"cycle bench: {res['scenario']}, {res['seeds']} seeds, recipe {res['recipe']}, "
-             f"{res['vision']} vision",
+             f"{res['vision']} vision{scenes}",
              f"  success            {100 * res['success_rate']:.2f} %  "
              f"({len(res['failures'])} failed, {res['silent_failures']} without a fault event)",
              f"  cycle time         median {c['median']:.2f} s   p95 {c['p95']:.2f} s   "
