@@ -186,7 +186,7 @@ def _pipeline_measure(cfg: CellConfig, recipe, layout, world, ctrl, est, seed: i
     """Render the frame the camera exposes now and run the vision pipeline on it,
     tracking around the estimator's prediction, with the gripper masked where the
     encoders put it."""
-    from cellctl.vision.pipeline import measurements
+    from cellctl.vision.pipeline import measurements, predicted_with_seated
     from sim_backend.render import CameraRenderer
 
     renderer = CameraRenderer(cfg, recipe, layout, seed=seed, style=scene_style(cfg, recipe,
@@ -196,6 +196,7 @@ def _pipeline_measure(cfg: CellConfig, recipe, layout, world, ctrl, est, seed: i
     def measure(t: float):
         frame = renderer.render(world, t)
         predicted, _ = est.predict(t)
+        predicted = predicted_with_seated(predicted, ctrl.seated, ctrl.grooves_px)
         held = ctrl.held_wire if world.gripper_closed else None
         tips = detector.detect(frame.image, predicted=predicted, gripper_px=ctrl.out.x_px,
                                held=held)

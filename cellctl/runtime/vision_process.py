@@ -31,6 +31,7 @@ class VisionProcess:
         self.cfg = cfg
         self.ch = ch
         self.recipe = cfg.load_recipe(recipe_name)
+        self.grooves_px = np.array([w.groove_px for w in self.recipe.wires], float)
         self.scenario = scenario
         self.n = len(self.recipe.wires)
         self.ppw = cfg.sim.wire.segments + 1
@@ -91,7 +92,7 @@ class VisionProcess:
 
     # ---- per frame --------------------------------------------------------------
     def _frame(self) -> None:
-        from cellctl.vision.pipeline import measurements
+        from cellctl.vision.pipeline import measurements, predicted_with_seated
 
         v = self.view
         t_cap = v.t
@@ -104,6 +105,8 @@ class VisionProcess:
         if self.mode == "pipeline":
             frame = self.camera.latest()
             predicted, _ = self.est.predict(t_cap)
+            predicted = predicted_with_seated(predicted, self._wv("seated") > 0.5,
+                                              self.grooves_px)
             held = int(self._wv("held")[0])
             tips = self.detector.detect(frame.image, predicted=predicted,
                                         gripper_px=tuple(self._wv("gripper_px")),
@@ -187,7 +190,7 @@ class VisionProcess:
     def _device_frame(self) -> None:
         """One frame of a real (or HIL) camera: stamped by the camera, mapped to the
         loop's clock, detected, and given to the estimator at once (its latency is real)."""
-        from cellctl.vision.pipeline import measurements
+        from cellctl.vision.pipeline import measurements, predicted_with_seated
 
         frame = self.camera.latest()
         if frame is None or frame.id == self._last_frame_id or self.frozen:
@@ -196,6 +199,7 @@ class VisionProcess:
         origin = float(self.ch.state.data[self._origin_off])
         t_cap = frame.t - origin
         predicted, _ = self.est.predict(t_cap)
+        predicted = predicted_with_seated(predicted, self._wv("seated") > 0.5, self.grooves_px)
         held = int(self._wv("held")[0])
         gx, gy = self._gripper_at(t_cap)
         tips = self.detector.detect(frame.image, predicted=predicted, gripper_px=(gx, gy),

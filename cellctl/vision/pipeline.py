@@ -427,6 +427,17 @@ def _extremities(xs: np.ndarray, ys: np.ndarray, px: float, py: float) -> tuple[
     return b, a
 
 
+def predicted_with_seated(predicted, seated, grooves_px) -> np.ndarray:
+    """The estimator's predicted tips, with a seated wire it has lost (NaN: its
+    sightings were unsure, so none were taken) looked for in its groove: tracked in a
+    window there, rather than searched for on the whole frame at every frame."""
+    out = np.array(predicted, float, copy=True)
+    for i, s in enumerate(seated):
+        if s and not np.all(np.isfinite(out[i])):
+            out[i] = grooves_px[i]
+    return out
+
+
 def measurements(tips: list[WireTip], min_confidence: float = 0.0,
                  strict=None) -> list[tuple[float, float]]:
     """The tips as the estimator takes them: (x, y), or NaNs for a wire not seen.
