@@ -12,12 +12,12 @@ import math
 import numpy as np
 import pytest
 
-from cellctl.bench.vision import cable_lens, scene_style_for
+from cellctl.bench.vision import cable_lens
 from cellctl.vision.colors import ColorTable
 from cellctl.vision.pipeline import WireDetector
 from sim_backend.render import CameraRenderer, Lighting
 from sim_backend.scenarios import build
-from sim_backend.scene_style import CUTS, FIXTURE_DARK, JAWS, SceneStyle
+from sim_backend.scene_style import CUTS, FIXTURE_DARK, JAWS, SceneStyle, for_cable
 from sim_backend.tube import draw_tube
 from sim_backend.world import SimWorld
 
@@ -74,7 +74,7 @@ def _varied_frames(cfg, seeds, lights=TWO_LIGHTS):
     recipe = cfg.load_recipe()
     for seed in seeds:
         layout = build("random", cfg, recipe, seed).layout
-        style = scene_style_for(cfg, recipe, seed)
+        style = for_cable(cfg, recipe, seed)
         cable_cfg = cfg.model_copy(update={"camera": cfg.camera.model_copy(
             update={"distortion": cable_lens(seed)})})
         world = SimWorld(cable_cfg, recipe, layout, seed=seed)

@@ -48,6 +48,7 @@ def cable_lens(seed: int) -> list[float]:
 def _frames(cfg: CellConfig, n_cables: int, first_seed: int, varied: bool):
     from sim_backend.render import CameraRenderer, Lighting
     from sim_backend.scenarios import build
+    from sim_backend.scene_style import for_cable
     from sim_backend.world import SimWorld
 
     recipe = cfg.load_recipe()
@@ -55,7 +56,7 @@ def _frames(cfg: CellConfig, n_cables: int, first_seed: int, varied: bool):
         layout = build("random", cfg, recipe, seed).layout
         style, cable_cfg = None, cfg
         if varied:
-            style = scene_style_for(cfg, recipe, seed)
+            style = for_cable(cfg, recipe, seed)
             cable_cfg = cfg.model_copy(update={"camera": cfg.camera.model_copy(
                 update={"distortion": cable_lens(seed)})})
         world = SimWorld(cable_cfg, recipe, layout, seed=seed)
@@ -63,13 +64,6 @@ def _frames(cfg: CellConfig, n_cables: int, first_seed: int, varied: bool):
             r = CameraRenderer(cable_cfg, recipe, layout, seed=100 * seed + k,
                                lighting=Lighting(**light), style=style)
             yield seed, cable_cfg, recipe, r.render(world, 0.0), k, r.style
-
-
-def scene_style_for(cfg: CellConfig, recipe, seed: int):
-    """The varied scene of cable `seed` (sim_backend.scene_style.for_cable)."""
-    from sim_backend.scene_style import for_cable
-
-    return for_cable(cfg, recipe, seed)
 
 
 def run(cfg: CellConfig, cables: int = 10, repeats: int = 5, first_seed: int = 0,
@@ -103,23 +97,10 @@ def run(cfg: CellConfig, cables: int = 10, repeats: int = 5, first_seed: int = 0
             if sure:
                 sure_errs.append(e)
             by_light.setdefault(k_light, []).append(e)
-            cut, _angle = style.cut(i)
-            kinds = [f"cut {cut}", "bare conductor" if style.copper(i) > 0 else "no conductor"]
-            kinds += [f"with {d}" for d in style.names["distractors"]]
-            kinds += ["dark fixture"] if style.names["dark_fixture"] else []
-            kinds += [f"{style.names['jaws']} jaws"]
-            for kind in kinds:
+            for kind in _scene_kinds(style, i):
                 by_kind.setdefault(kind, []).append(e)
-        predicted = f.truth.tips_px + 4.0
-        for k in range(repeats):
-            t0 = time.perf_counter()
-            tips = det.detect(f.image, predicted=predicted)
-            t1 = time.perf_counter()
-            est.update(k / 60.0, [(tp.x, tp.y) if tp.visible else (math.nan, math.nan)
-                                  for tp in tips])
-            t2 = time.perf_counter()
-            track.append((t1 - t0) * 1e3)
-            latency.append((t2 - t0) * 1e3)
+        tips = _tracking_pass(det, est, f.truth.tips_px + 4.0, f.image, repeats, track,
+                              latency)
         track_errs += [math.hypot(tp.x - u, tp.y - v) if tp.visible else math.inf
                        for tp, (u, v), hidden in zip(tips, f.truth.tips_px, f.truth.covered,
                                                      strict=True) if not hidden]
@@ -154,6 +135,31 @@ def run(cfg: CellConfig, cables: int = 10, repeats: int = 5, first_seed: int = 0
             "tip_error_by_lighting": _per_group(by_light, "lighting",
                                                 lambda k: LIGHTS[k] or {"nominal": True}),
             "tip_error_by_scene": _per_group(by_kind, "scene", lambda k: k)}
+
+
+def _scene_kinds(style, i: int) -> list[str]:
+    """What wire i's scene shows, for `tip_error_by_scene`."""
+    cut, _angle = style.cut(i)
+    kinds = [f"cut {cut}", "bare conductor" if style.copper(i) > 0 else "no conductor"]
+    kinds += [f"with {d}" for d in style.names["distractors"]]
+    kinds += ["dark fixture"] if style.names["dark_fixture"] else []
+    return kinds + [f"{style.names['jaws']} jaws"]
+
+
+def _tracking_pass(det, est, predicted, image, repeats: int, track_ms: list,
+                   latency_ms: list) -> list:
+    """`repeats` tracking passes around `predicted`, each timed alone and with the
+    estimator's update (the frame → estimate latency); the last pass's tips."""
+    for k in range(repeats):
+        t0 = time.perf_counter()
+        tips = det.detect(image, predicted=predicted)
+        t1 = time.perf_counter()
+        est.update(k / 60.0, [(tp.x, tp.y) if tp.visible else (math.nan, math.nan)
+                              for tp in tips])
+        t2 = time.perf_counter()
+        track_ms.append((t1 - t0) * 1e3)
+        latency_ms.append((t2 - t0) * 1e3)
+    return tips
 
 
 def _error_stats(e: np.ndarray) -> dict:

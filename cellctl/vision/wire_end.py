@@ -216,50 +216,58 @@ def _longest_path(graph, pts, starts, d2, cover):
     return best
 
 
-def free_end(m: np.ndarray, start_xy, cover: np.ndarray | None = None
-             ) -> tuple[tuple[float, float], tuple[float, float]] | None:
-    """((x, y) of the free end's cell centre, (x, y) a few cells back along the
-    wire), in the mask's pixels; None when the wire is not in the mask, or not near
-    `start_xy` (the sheath exit in the mask's pixels, where the search starts).
-    `cover` (same shape as m, nonzero where something lies over the wire's colour:
-    the other wires, the gripper) allows the longer bridges."""
+def _pooled(m: np.ndarray) -> np.ndarray:
+    """The mask on the coarse grid: a cell is set where a quarter of it is."""
     c = CELL
-    h, w = m.shape
-    hc, wc = h // c, w // c
+    hc, wc = m.shape[0] // c, m.shape[1] // c
     pooled = cv2.resize(m[: hc * c, : wc * c], (wc, hc), interpolation=cv2.INTER_AREA)
-    core = (pooled >= 64).astype(np.uint8)  # a cell is wire when a quarter of it is
+    return (pooled >= 64).astype(np.uint8)
+
+
+def _wire_cells(m: np.ndarray) -> np.ndarray:
+    """The wire's cells: pieces of at least MIN_PIECE cells, closed by one cell."""
+    core = _pooled(m)
     _n, labels, stats, _ = cv2.connectedComponentsWithStats(core, connectivity=8)
     keep = stats[:, cv2.CC_STAT_AREA] >= MIN_PIECE
     keep[0] = False                          # label 0 is the background
     # A tube's highlight can split its mask into two strips joined at the cap; along
     # them the farthest cell is the far strip's other end, back towards the sheath.
     # Closing the kept cells by one cell (specks are gone by now) makes it one band.
-    core = cv2.morphologyEx(keep[labels].astype(np.uint8), cv2.MORPH_CLOSE, _K3)
-    _n, labels = cv2.connectedComponents(core, connectivity=8)
-    ys, xs = np.nonzero(core)
+    return cv2.morphologyEx(keep[labels].astype(np.uint8), cv2.MORPH_CLOSE, _K3)
+
+
+def _cover_cells(cover: np.ndarray | None, shape) -> np.ndarray:
+    """Where something lies over the wire's colour, on the grid. A wire under another
+    runs anywhere across the other's width, and may show along its edge: the cover is
+    taken a wire's width (two cells) wide around what is seen."""
+    if cover is None:
+        return np.zeros(shape, bool)
+    return cv2.dilate(_pooled(cover), _K3, iterations=2) > 0
+
+
+def _neighbour_edges(xs, ys, shape) -> tuple[list, list, list]:
+    """(rows, cols, costs): each pair of 8-neighbour cells once, at their distance."""
     n = len(xs)
-    if n < 3:
-        return None
-    pts = np.column_stack([xs, ys]).astype(float)
-    index = np.full(core.shape, -1, np.int32)
+    index = np.full(shape, -1, np.int32)
     index[ys, xs] = np.arange(n, dtype=np.int32)
     rows, cols, costs = [], [], []
-    for dx, dy in _HALF_NEIGHBOURHOOD:      # each neighbour pair once; mirrored below
+    for dx, dy in _HALF_NEIGHBOURHOOD:      # each neighbour pair once; mirrored later
         x2, y2 = xs + dx, ys + dy
-        inside = (x2 >= 0) & (x2 < wc) & (y2 >= 0) & (y2 < hc)
+        inside = (x2 >= 0) & (x2 < shape[1]) & (y2 >= 0) & (y2 < shape[0])
         j = np.full(n, -1, np.int32)
         j[inside] = index[y2[inside], x2[inside]]
         linked = np.nonzero(j >= 0)[0]
         rows.append(linked)
         cols.append(j[linked])
         costs.append(np.full(len(linked), math.hypot(dx, dy)))
-    piece = labels[ys, xs]
-    members = [np.nonzero(piece == k)[0] for k in np.unique(piece)]
-    # a wire under another runs anywhere across the other's width, and may show along
-    # its edge: the cover is taken a wire's width (two cells) wide around what is seen
-    cover_cells = (np.zeros((hc, wc), bool) if cover is None else cv2.dilate(
-        (cv2.resize(cover[: hc * c, : wc * c], (wc, hc), interpolation=cv2.INTER_AREA)
-         >= 64).astype(np.uint8), _K3, iterations=2) > 0)
+    return rows, cols, costs
+
+
+def _path_graph(core, pts, members, cover_cells) -> csr_matrix:
+    """The cells' graph: neighbours at their distance, the bridges between pieces at
+    GAP_COST times their length (module docstring)."""
+    xs, ys = pts[:, 0].astype(int), pts[:, 1].astype(int)
+    rows, cols, costs = _neighbour_edges(xs, ys, core.shape)
     _nl, cover_labels = cv2.connectedComponents((cover_cells | (core > 0)).astype(np.uint8),
                                                connectivity=8)
     for a, ia in enumerate(members):
@@ -271,8 +279,39 @@ def free_end(m: np.ndarray, start_xy, cover: np.ndarray | None = None
                 cols.append(np.array([join[1]]))
                 costs.append(np.array([GAP_COST * join[2]]))
     r, cc, wt = np.concatenate(rows), np.concatenate(cols), np.concatenate(costs)
-    graph = csr_matrix((np.concatenate([wt, wt]), (np.concatenate([r, cc]),
-                                                   np.concatenate([cc, r]))), shape=(n, n))
+    n = len(pts)
+    return csr_matrix((np.concatenate([wt, wt]), (np.concatenate([r, cc]),
+                                                  np.concatenate([cc, r]))), shape=(n, n))
+
+
+def _walk_back(pred: np.ndarray, k: int, steps: int) -> int:
+    """The cell `steps` cells back from k along the path's predecessors."""
+    for _ in range(steps):
+        p = pred[k]
+        if p < 0:
+            break
+        k = int(p)
+    return k
+
+
+def free_end(m: np.ndarray, start_xy, cover: np.ndarray | None = None
+             ) -> tuple[tuple[float, float], tuple[float, float]] | None:
+    """((x, y) of the free end's cell centre, (x, y) a few cells back along the
+    wire), in the mask's pixels; None when the wire is not in the mask, or not near
+    `start_xy` (the sheath exit in the mask's pixels, where the search starts).
+    `cover` (same shape as m, nonzero where something lies over the wire's colour:
+    the other wires, the gripper) allows the longer bridges."""
+    c = CELL
+    core = _wire_cells(m)
+    _n, labels = cv2.connectedComponents(core, connectivity=8)
+    ys, xs = np.nonzero(core)
+    if len(xs) < 3:
+        return None
+    pts = np.column_stack([xs, ys]).astype(float)
+    piece = labels[ys, xs]
+    members = [np.nonzero(piece == k)[0] for k in np.unique(piece)]
+    cover_cells = _cover_cells(cover, core.shape)
+    graph = _path_graph(core, pts, members, cover_cells)
     sx, sy = (start_xy[0] + 0.5) / c - 0.5, (start_xy[1] + 0.5) / c - 0.5
     d2 = (xs - sx) ** 2 + (ys - sy) ** 2
     # Near the sheath the wires bunch and cover each other: a bit of this colour seen
@@ -288,12 +327,7 @@ def free_end(m: np.ndarray, start_xy, cover: np.ndarray | None = None
     if best is None:
         return None
     _length, last, pred = best
-    back = last
-    for _ in range(6):
-        p = pred[back]
-        if p < 0:
-            break
-        back = int(p)
+    back = _walk_back(pred, last, 6)
 
     def centre(k):
         return ((pts[k, 0] + 0.5) * c - 0.5, (pts[k, 1] + 0.5) * c - 0.5)
