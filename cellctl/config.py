@@ -135,7 +135,11 @@ class GripperLogicConfig(_Strict):
     close_time_s: NonNegFloat = 0.04  # solenoid valve + jaw travel
     open_time_s: NonNegFloat = 0.04
     rest_speed_px_s: PositiveFloat = 150.0  # "nearly at rest" before closing
-    close_radius_px: PositiveFloat = 6.0  # close only this near the tip (≤ κ_I·δ_I)
+    close_radius_px: PositiveFloat = 6.0  # close only this near the grasp point (≤ κ_I·δ_I)
+    # where the jaws close: this far behind the tip along the wire (0: on the tip), so
+    # the held wire's end stays in sight beyond the gripper's silhouette and its tip is
+    # measured while carried; needs the tip's direction from vision (else: on the tip)
+    grasp_behind_m: NonNegFloat = 0.0
     seat_tol_px: PositiveFloat = 4.0  # release when the held wire is this near its groove
     lost_window_s: NonNegFloat = 0.05  # w_i must stay < 0.5 this long to call the wire lost
     escape_window_s: NonNegFloat = 0.03  # a_j must stay > 0.5 this long to call it escaped
@@ -284,15 +288,16 @@ class SimGripperConfig(_Strict):
     clamp_force_n: PositiveFloat = 3.7  # the paper's gripper
     friction: PositiveFloat = 0.3       # jaw–insulation: holding limit = friction × clamp
     stroke_m: PositiveFloat = 0.004     # the paper's gripper
-    capture_radius_m: PositiveFloat = 0.0008  # the tip must lie this near between the jaws
+    capture_radius_m: PositiveFloat = 0.0008  # a tip, or the wire, this near the jaws' centre
     capture_speed_m_s: PositiveFloat = 0.03   # closing while faster than this misses
-    stiffness_n_m: PositiveFloat = 200.0      # jaw compliance of the clamp model
+    # accepted for old configs, not used: the clamp is a MuJoCo connect (README)
+    stiffness_n_m: PositiveFloat = 200.0
 
 
 class SimGrooveConfig(_Strict):
     capture_radius_m: PositiveFloat = 0.001
     retention_force_n: PositiveFloat = 0.3
-    stiffness_n_m: PositiveFloat = 300.0
+    stiffness_n_m: PositiveFloat = 300.0  # accepted for old configs, not used (README)
 
 
 class SimConfig(_Strict):

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from cellctl.config import DEFAULT_CONFIG, CellConfig, load_config
-from cellctl.control import Decision, TwoLevelController
+from cellctl.control import Decision, Phase, TwoLevelController
 from cellctl.runtime.faults import Fault
 from cellctl.runtime.loop import ControlLoop
 from cellctl.runtime.recorder import FlightRecorder
@@ -95,8 +95,11 @@ def run(cfg: CellConfig, scenario: str, recipe_name: str | None = None, seed: in
     done = False
     fault = None
     loop.begin_cable(t)
+    placed: list[bool] = []     # per world release: the controller placing it (or letting go)
     while t < t_end and not done:
         decision = loop.tick(t)
+        if len(world.releases) > len(placed):
+            placed += [ctrl.seq.phase is Phase.RELEASE] * (len(world.releases) - len(placed))
         tau = loop.tau_nm
         for j in range(3):
             a = abs(tau[j])
@@ -151,6 +154,7 @@ def run(cfg: CellConfig, scenario: str, recipe_name: str | None = None, seed: in
         "vision": vision, "disturbance": sc.description, "fault": fault,
         "frames_dropped": feed.dropped,
         "seat_error": seat_errors(world, ctrl.grooves_px, recipe.colors, sc.layout.z_m),
+        "releases": releases(world, recipe.colors, placed),
     }
     return RunResult(summary, tr, ctrl.grooves_px, recipe.colors, loop.fault)
 
@@ -167,6 +171,17 @@ def seat_errors(world, grooves_px, colors: list[str], plane_z_m: float) -> list[
         out.append({"wire": c, "seated": bool(seated[i]), "px": round(e_px, 2),
                     "mm": round(e_px * mm_per_px, 3)})
     return out
+
+
+def releases(world, colors: list[str], placed: list[bool]) -> list[dict]:
+    """Every release of the jaws: whether the controller was placing the wire at its
+    groove (`placed`; else it let go: to re-align another, or after a lost grip), where
+    the wire's true tip was against its own groove's centre (mm on the plane), and
+    which groove caught it — its own, another's, or none (`into`: null)."""
+    return [{"t": r.t, "wire": colors[r.wire], "placed": p,
+             "error_mm": round(r.error_m * 1e3, 3),
+             "into": None if r.groove is None else colors[r.groove]}
+            for r, p in zip(world.releases, placed, strict=True)]
 
 
 def build_sim_loop(cfg: CellConfig, ctrl: TwoLevelController, cell: SimCell,
@@ -186,7 +201,7 @@ def _pipeline_measure(cfg: CellConfig, recipe, layout, world, ctrl, est, seed: i
     """Render the frame the camera exposes now and run the vision pipeline on it,
     tracking around the estimator's prediction, with the gripper masked where the
     encoders put it."""
-    from cellctl.vision.pipeline import measurements, predicted_with_seated
+    from cellctl.vision.pipeline import measurement_rows, predicted_with_seated
     from sim_backend.render import CameraRenderer
 
     renderer = CameraRenderer(cfg, recipe, layout, seed=seed, style=scene_style(cfg, recipe,
@@ -202,7 +217,7 @@ def _pipeline_measure(cfg: CellConfig, recipe, layout, world, ctrl, est, seed: i
                                held=held)
         # unsure sightings only for a wire never yet seen well
         strict = [s or k for s, k in zip(ctrl.seated, ctrl.wires_known, strict=True)]
-        return measurements(tips, cfg.vision.min_confidence, strict=strict)
+        return measurement_rows(tips, cfg.vision.min_confidence, strict=strict)
 
     return measure
 

@@ -4,8 +4,10 @@ Frames are exposed every 1/fps s and delivered `latency_s` (± jitter) later, as
 camera and its transport would. What a frame measures is either ground truth
 projected through the camera with pixel noise ('--vision truth'), or whatever a
 `measure(t)` callable returns — the rendered frame through the vision pipeline
-('--vision pipeline'). Camera faults (sim_backend.disturbances) drop frames, delay
-them, or hide one wire.
+('--vision pipeline'). Each wire's row is (x, y, ux, uy, at_jaws): its tip, the
+unit direction of the wire at the tip (NaN where not measured), and 1 where it was
+seen running under the gripper's jaws (cellctl.vision.pipeline.measurement_rows).
+Camera faults (sim_backend.disturbances) drop frames, delay them, or hide one wire.
 """
 
 from __future__ import annotations
@@ -33,10 +35,11 @@ class CameraFeed:
         self.frame_id = 0
         self.pending: collections.deque = collections.deque()
         self.dropped = 0
-        self.measure = measure   # t -> (N, 2) px with NaN rows; None: truth + noise
+        self.measure = measure   # t -> (N, 5) rows as above; None: truth + noise
 
     def poll(self, t: float) -> list[tuple[float, int, np.ndarray, np.ndarray]]:
-        """Frames delivered by time t: (t_capture, frame_id, tips_px, truth_px)."""
+        """Frames delivered by time t: (t_capture, frame_id, tips, truth_px); tips
+        (N, 5): x, y px, the direction ux, uy at the tip, at_jaws."""
         while t + 1e-12 >= self.next_capture:
             self._capture(self.next_capture)
             self.next_capture += self.period
@@ -53,7 +56,8 @@ class CameraFeed:
             self.dropped += 1
             return
         if self.measure is None:
-            tips = truth + self.rng.normal(0.0, self.noise, truth.shape)
+            tips = np.hstack([truth + self.rng.normal(0.0, self.noise, truth.shape),
+                              self.world.tip_dirs_px(), np.zeros((len(truth), 1))])
         else:
             tips = np.array(self.measure(t), float)
         for f in self.faults:

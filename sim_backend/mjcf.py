@@ -84,10 +84,17 @@ def build_mjcf(cfg: CellConfig, layout: CellLayout, arm: ScaraParams) -> str:
     # by MuJoCo, they stay stable on the chain's very light tip where a spring would not.
     last = sc.wire.segments - 1
     soft = f'solref="{2 * sc.timestep_s:g} 1"'  # as stiff as the timestep allows
+    stiff = 'solimp="0.99 0.999 0.0001"'   # a rigid hold: ~0.01 mm under a newton
     eqs = []
     for i, lay in enumerate(layout.wires):
         tip = f'body1="w{i}s{last}" anchor="{lay.segment_m} 0 0" active="false" {soft}'
         eqs.append(f'<connect name="grip{i}" {tip} body2="quill"/>')
+        # the jaws' pads hold a wire caught along its length at two points (its
+        # heading too), stiffly; the body and anchors are set where it is caught
+        eqs.append(f'<connect name="pad{i}a" {tip} body2="quill" {stiff}/>')
+        eqs.append(f'<connect name="pad{i}b" {tip} body2="quill" {stiff}/>')
+        # a groove gives a little (~0.3 mm under the wire's own pull): a seated tip
+        # is not pinned to the groove's centre line
         eqs.append(f'<connect name="groove{i}" {tip}/>')
         eqs.append(f'<connect name="hand{i}" {tip} body2="hand"/>')
     parts.append(f"""  </worldbody>

@@ -47,6 +47,17 @@ class WorldEvent:
     wire: int
 
 
+@dataclass(frozen=True)
+class Release:
+    """A wire let go by the jaws: where its true tip was against its own groove, and
+    the groove that caught it (None: it lies loose, outside every groove's reach)."""
+
+    t: float
+    wire: int
+    error_m: float               # true tip to its own groove's centre, on the plane
+    groove: int | None
+
+
 class SimWorld:
     def __init__(self, cfg: CellConfig, recipe: Recipe, layout: CellLayout, seed: int = 0):
         self.cfg = cfg
@@ -69,8 +80,11 @@ class SimWorld:
         self._tip_sites = np.array([m.site(f"w{i}tip").id for i in range(n)])
         segs = cfg.sim.wire.segments
         self._tip_bodies = [m.body(f"w{i}s{segs - 1}").id for i in range(n)]
+        self._seg_bodies = [[m.body(f"w{i}s{k}").id for k in range(segs)] for i in range(n)]
         self._wire_qadr = [m.jnt_qposadr[m.joint(f"w{i}j0").id] for i in range(n)]
         self._eq_grip = [m.equality(f"grip{i}").id for i in range(n)]
+        self._eq_pads = [(m.equality(f"pad{i}a").id, m.equality(f"pad{i}b").id)
+                         for i in range(n)]
         self._eq_groove = [m.equality(f"groove{i}").id for i in range(n)]
         self._eq_hand = [m.equality(f"hand{i}").id for i in range(n)]
         self.hands: list[Hand] = []
@@ -91,10 +105,13 @@ class SimWorld:
         self.gripper.reset()
         self.grooves.reset()
         self.events: list[WorldEvent] = []
+        self.releases: list[Release] = []
         self._tool_prev = tuple(d.site_xpos[self._tool, :2].tolist())
         self._tool_speed = 0.0
         self._listeners = []
         self._hand_on: dict[int, Hand] = {}
+        # per wire: where the jaws last caught it, (segment, fraction along it)
+        self.grasp_points: list[tuple[int, float] | None] = [None] * self.n_wires
 
     def on_event(self, fn) -> None:
         """fn(t, (kind, wire)) for every world event (used to arm disturbances)."""
@@ -131,10 +148,17 @@ class SimWorld:
 
     def wire_points_xy(self, i: int) -> np.ndarray:
         """The centre line of wire i (joint positions and tip), world m."""
-        segs = self.cfg.sim.wire.segments
-        ids = [self.model.body(f"w{i}s{k}").id for k in range(segs)]
-        pts = self.data.xpos[ids, :2]
+        pts = self.data.xpos[self._seg_bodies[i], :2]
         return np.vstack([pts, self.data.site_xpos[self._tip_sites[i], :2]])
+
+    def tip_dirs_px(self) -> np.ndarray:
+        """(N, 2) unit vectors along each wire's last segment towards its tip, in the
+        image (the direction a detector measures at the tip)."""
+        d = self.data
+        ends = self.camera.project(d.site_xpos[self._tip_sites])
+        roots = self.camera.project(d.xpos[self._tip_bodies])
+        v = ends - roots
+        return v / np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-12)
 
     def seated(self) -> list[bool]:
         """Wire i lies in groove i."""
@@ -148,21 +172,79 @@ class SimWorld:
         self.data.eq_active[eq] = 1
 
     def _planar_force(self, eq: int) -> float:
-        """|x, y| of the force in an active connect constraint, from the last step.
+        """|x, y| of the force in an active connect constraint, from the last step."""
+        return math.hypot(*self._planar_force_xy(eq))
+
+    def _planar_force_xy(self, eq: int) -> tuple[float, float]:
+        """(x, y) of the force in an active connect constraint (world axes).
 
         MuJoCo puts equality rows first, three per active connect in id order, so the
         rows are found by counting; the type/id check guards that assumption."""
         d = self.data
         r = 3 * sum(d.eq_active[:eq].tolist())    # a Python sum: 10x cheaper than numpy's
         if r + 1 < d.nefc and d.efc_type[r] == EQUALITY and d.efc_id[r] == eq:
-            return math.hypot(d.efc_force[r], d.efc_force[r + 1])
+            return float(d.efc_force[r]), float(d.efc_force[r + 1])
         rows = np.flatnonzero((d.efc_type == EQUALITY) & (d.efc_id == eq))
-        return math.hypot(*d.efc_force[rows[:2]]) if len(rows) >= 2 else 0.0
+        return (float(d.efc_force[rows[0]]), float(d.efc_force[rows[1]])) if len(rows) >= 2 \
+            else (0.0, 0.0)
 
-    def _tip_in_quill(self, i: int) -> np.ndarray:
+    def _in_quill(self, p_world: np.ndarray) -> np.ndarray:
         d = self.data
-        rel = d.site_xpos[self._tip_sites[i]] - d.xpos[self._quill]
-        return d.xmat[self._quill].reshape(3, 3).T @ rel
+        return d.xmat[self._quill].reshape(3, 3).T @ (p_world - d.xpos[self._quill])
+
+    PAD_M = 0.001   # length of wire the jaws' pads hold
+
+    def _clamp(self, i: int, segment: int, fraction: float) -> None:
+        """Tie wire i to the quill where the jaws caught it: `fraction` along its
+        segment `segment`. A wire caught by its very end is held at that one point
+        (it pivots between the pads); caught along its length, it is held at two
+        points a pad's length apart, so its heading is held too and the end beyond
+        the jaws bends on the wire's own stiffness (a compliant end that swings and
+        lags the jaws)."""
+        seg_m = self.layout.wires[i].segment_m
+        x_m = fraction * seg_m
+        body = self._seg_bodies[i][segment]
+        if fraction >= 1.0 and segment == len(self._seg_bodies[i]) - 1:
+            self._anchor(self._eq_grip[i], body, x_m)
+            return
+        pad = x_m - self.PAD_M if x_m >= self.PAD_M else min(seg_m, x_m + self.PAD_M)
+        a, b = self._eq_pads[i]
+        self._anchor(a, body, x_m)
+        self._anchor(b, body, pad)
+
+    def _anchor(self, eq: int, body: int, x_m: float) -> None:
+        """Activate connect `eq` between the point x_m along `body` and the quill."""
+        m, d = self.model, self.data
+        local = np.array([x_m, 0.0, 0.0])
+        m.eq_obj1id[eq] = body
+        m.eq_data[eq, 0:3] = local
+        p_world = d.xpos[body] + d.xmat[body].reshape(3, 3) @ local
+        self._tie(eq, self._in_quill(p_world))
+
+    def _unclamp(self, i: int) -> None:
+        d = self.data
+        d.eq_active[self._eq_grip[i]] = 0
+        a, b = self._eq_pads[i]
+        d.eq_active[a] = d.eq_active[b] = 0
+
+    def _clamp_slips(self, i: int, hold_n: float) -> bool:
+        """The jaws' friction gives way: the wire pulled out (the net force beyond the
+        holding force), or — held over the pads — turned between them (the couple
+        beyond what friction over a pad's length resists, μN·L/4: the second point
+        is let go, and the wire pivots where it is held, as an end caught at its tip)."""
+        d = self.data
+        if d.eq_active[self._eq_grip[i]]:
+            return self._planar_force(self._eq_grip[i]) > hold_n
+        a, b = self._eq_pads[i]
+        fa = self._planar_force_xy(a)
+        if not d.eq_active[b]:
+            return math.hypot(*fa) > hold_n
+        fb = self._planar_force_xy(b)
+        if math.hypot(fa[0] + fb[0], fa[1] + fb[1]) > hold_n:
+            return True
+        if 0.5 * math.hypot(fa[0] - fb[0], fa[1] - fb[1]) > 0.25 * hold_n:
+            d.eq_active[b] = 0
+        return False
 
     # ---- one physics step ----------------------------------------------------------
     def step(self) -> None:
@@ -178,10 +260,12 @@ class SimWorld:
 
         change = g.advance(t)
         if change == "shut":
-            i = g.try_capture(tool, self._tool_speed, self.tips_xy(), [True] * self.n_wires)
-            if i is not None:
-                g.held = i
-                self._tie(self._eq_grip[i], self._tip_in_quill(i))
+            catch = g.try_capture(tool, self._tool_speed,
+                                  [self.wire_points_xy(k) for k in range(self.n_wires)])
+            if catch is not None:
+                i = g.held = catch.wire
+                self.grasp_points[i] = (catch.segment, catch.fraction)
+                self._clamp(i, catch.segment, catch.fraction)
                 if i in self.grooves.groove_of:
                     self.grooves.release(i)
                     d.eq_active[self._eq_groove[i]] = 0
@@ -191,18 +275,22 @@ class SimWorld:
             # into the groove it was brought to, if any (a groove catches only what the
             # gripper presses in, not a loose wire sweeping across the fixture).
             i, g.held = g.held, None
-            d.eq_active[self._eq_grip[i]] = 0
+            self._unclamp(i)
             self._event("released", i)
-            j = self.grooves.capture(i, self.tips_xy()[i])
+            tip = self.tips_xy()[i]
+            j = self.grooves.capture(i, tip)
+            gx, gy = self.grooves.xy[i]
+            self.releases.append(Release(round(t, 4), i,
+                                         math.hypot(tip[0] - gx, tip[1] - gy), j))
             if j is not None:
                 gx, gy = self.grooves.xy[j]
                 self._tie(self._eq_groove[i], (gx, gy, self.layout.z_m))
                 self._event("seated" if j == i else "misseated", i)
 
         # Forces of the last step against the clamp's and the grooves' limits.
-        if g.held is not None and self._planar_force(self._eq_grip[g.held]) > g.hold_force_n:
+        if g.held is not None and self._clamp_slips(g.held, g.hold_force_n):
             i, g.held = g.held, None
-            d.eq_active[self._eq_grip[i]] = 0
+            self._unclamp(i)
             self._event("lost_grip", i)
         for i, j in list(self.grooves.groove_of.items()):
             if self._planar_force(self._eq_groove[i]) > self.grooves.retention_n:

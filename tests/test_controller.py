@@ -142,3 +142,37 @@ def test_nan_wire_rows_never_produce_nan_torque(cfg, nan_rows, jitter):
             w[np.array(nan_rows)] = np.nan
         out = c.step(k * 1e-3, q, np.zeros(3), w, False)
         assert np.all(np.isfinite(out.tau)) and out.fault is None
+
+
+def _behind(cfg, metres):
+    grip = cfg.controller.grip.model_copy(update={"grasp_behind_m": metres})
+    cc = cfg.controller.model_copy(update={"grip": grip})
+    return TwoLevelController.from_config(cfg.model_copy(update={"controller": cc}))
+
+
+def test_a_wire_pointing_at_its_groove_is_grasped_behind_its_tip(cfg):
+    """grip.grasp_behind_m: the gripper is sent that far behind the tip along the
+    measured direction, when the end points towards its groove."""
+    c = _behind(cfg, 0.003)
+    d_px = 0.003 * c.robot.camera.px_per_m(cfg.controller.z_work_m)
+    wires = c.grooves_px + [-200.0, 0.0]          # each 200 px left of its groove
+    towards = np.tile([1.0, 0.0], (4, 1))         # ends pointing at their grooves
+    out = c.step(0.0, home_q(c), np.zeros(3), wires, False, None, towards)
+    assert out.target == 0
+    assert np.allclose(out.x_o, wires[0] - [d_px, 0.0])
+
+
+def test_a_wire_pointing_away_or_without_a_direction_is_grasped_at_its_tip(cfg):
+    c = _behind(cfg, 0.003)
+    wires = c.grooves_px + [-200.0, 0.0]
+    away = np.tile([-1.0, 0.0], (4, 1))            # its end would have to turn round
+    out = c.step(0.0, home_q(c), np.zeros(3), wires, False, None, away)
+    assert np.allclose(out.x_o, wires[0])
+    c.reset()
+    unknown = np.full((4, 2), np.nan)
+    out = c.step(0.0, home_q(c), np.zeros(3), wires, False, None, unknown)
+    assert np.allclose(out.x_o, wires[0])
+    # grasp_behind_m 0 (the default): at the tip whatever the direction
+    c0 = _behind(cfg, 0.0)
+    out = c0.step(0.0, home_q(c0), np.zeros(3), wires, False, None, np.tile([1.0, 0.0], (4, 1)))
+    assert np.allclose(out.x_o, wires[0])

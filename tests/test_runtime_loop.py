@@ -48,7 +48,10 @@ def tick_until(loop, cell, t_end, every=None):
 @pytest.mark.parametrize("name", sorted(GOLDEN))
 def test_one_loop_gives_the_same_events_as_before(cfg, name):
     """`cellctl sim` runs through ControlLoop on the sim drivers; the events of the
-    experiments and of random cables are those of the loop it replaced."""
+    experiments and of random cables are pinned to the millisecond: first those of the
+    loop the runtime replaced; regenerated (tests/data/golden_events.json) when the
+    cell's behaviour was changed on purpose — last when the carried wire's offset came
+    to start from its last sighting (same events, cycle times within 1.5 %)."""
     scenario, seed = (name, 0) if name.startswith("exp") else ("random", int(name[6:]))
     s = run(cfg, scenario, seed=seed).summary
     assert s["events"] == GOLDEN[name]["events"]

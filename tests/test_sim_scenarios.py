@@ -143,6 +143,28 @@ def test_sim_json_reports_each_wires_seat_error(cfg):
         assert abs(w["mm"] - w["px"] / px_per_mm) < 0.1 * w["px"] / px_per_mm + 1e-3
 
 
+def test_every_release_is_reported_with_where_the_tip_was(cfg):
+    """`releases`: each time the jaws opened, whether the controller was placing the
+    wire, its true tip against its own groove's centre, and the groove it went into;
+    bench cycle sums them up (placement error, releases outside every groove)."""
+    from cellctl.bench.cycle import _release_stats
+    from cellctl.simrun import run
+
+    s = run(cfg, "exp1", seed=0).summary
+    rel = s["releases"]
+    placed = [r for r in rel if r["placed"]]
+    assert {r["wire"] for r in placed} == {"red", "white", "green", "black"}
+    assert all(r["into"] == r["wire"] for r in placed)
+    tol_mm = cfg.controller.grip.seat_tol_px / 20.0            # ~20 px/mm
+    assert all(0.0 <= r["error_mm"] <= 1.5 * tol_mm for r in placed)
+    st = _release_stats(rel + [{"t": 9.0, "wire": "red", "placed": True, "error_mm": 3.0,
+                                "into": None},
+                               {"t": 9.5, "wire": "red", "placed": False, "error_mm": 9.0,
+                                "into": None}])
+    assert st["releases"] == len(placed) + 1 and st["loose"] == 1 and st["let_go"] >= 1
+    assert st["into_own"] == len(placed) and st["error_mm"]["max"] <= 1.5 * tol_mm
+
+
 def test_varied_scenes_draw_random_cables_in_a_lines_variety(cfg, root):
     """`sim.scenes: varied` (or `bench cycle --scenes varied`) draws a random cable in
     its seed's style; the paper's scenes and `classic` keep the plain look."""

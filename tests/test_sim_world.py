@@ -104,8 +104,57 @@ def test_groove_holds_until_pulled_out(world):
     hold_arm_at(world, groove, 100)
     kinds = [e.kind for e in world.events]
     assert kinds[-2:] == ["released", "seated"] and world.seated()[0]
+    (r,) = world.releases              # where the tip was when the jaws let it go
+    assert r.wire == 0 and r.groove == 0
+    assert 0.0 <= r.error_m < world.cfg.sim.groove.capture_radius_m
     hold_arm_at(world, world.layout.home_xy, 600)    # the groove keeps it while we leave
     assert world.seated()[0]
     world.hands = [Hand(0, (-0.003, -0.002), Trigger(at_s=world.t))]
     hold_arm_at(world, world.layout.home_xy, 300)
     assert world.events[-1].kind == "escaped" and not world.seated()[0]
+
+
+def test_jaws_catch_a_wire_where_it_runs_between_them_and_hold_its_heading(world):
+    """Closed over a wire 1.5 mm behind its tip, the jaws hold it there, at two points
+    a pad's length apart: its heading turns with the quill, not on its own."""
+    pts = world.wire_points_xy(0)
+    tip, root_side = pts[-1], pts[-2]
+    u = (tip - root_side) / np.linalg.norm(tip - root_side)
+    grasp = tip - 0.0015 * u
+    hold_arm_at(world, grasp, 1000, close_at=800)
+    assert world.gripper.held == 0
+    seg, frac = world.grasp_points[0]
+    assert seg == world.cfg.sim.wire.segments - 1 and 0.0 < frac < 1.0
+    a, b = world._eq_pads[0]
+    assert world.data.eq_active[a] and world.data.eq_active[b]
+    assert not world.data.eq_active[world._eq_grip[0]]
+    # carried 2 mm sideways, gently: the end keeps its place against the jaws
+    rel0 = world.tips_xy()[0] - world.data.site_xpos[world._tool, :2]
+    hold_arm_at(world, grasp + [0.0, 0.002], 800)
+    rel = world.tips_xy()[0] - world.data.site_xpos[world._tool, :2]
+    assert np.linalg.norm(rel) == pytest.approx(np.linalg.norm(rel0), abs=2e-4)
+    assert np.linalg.norm(rel) > 0.001     # the tip is ahead of the jaws, not under them
+
+
+def test_a_wire_turned_harder_than_the_pads_resist_pivots_in_the_jaws(world):
+    """The bending couple beyond what friction over a pad's length holds lets the wire
+    turn between the jaws (one point held), before it pulls out."""
+    pts = world.wire_points_xy(0)
+    u = (pts[-1] - pts[-2]) / np.linalg.norm(pts[-1] - pts[-2])
+    grasp = pts[-1] - 0.0015 * u
+    hold_arm_at(world, grasp, 1000, close_at=800)
+    a, b = world._eq_pads[0]
+    normal = np.array([-u[1], u[0]])
+    # swing the jaws round the wire's root, well past its rest shape
+    for k in range(1, 9):
+        hold_arm_at(world, grasp + 0.0012 * k * normal, 150)
+        if not world.data.eq_active[b]:
+            break
+    assert world.data.eq_active[a] and not world.data.eq_active[b]
+
+
+def test_an_end_between_the_jaws_is_caught_by_its_tip(world):
+    tip = world.tips_xy()[0].copy()
+    hold_arm_at(world, tip, 1000, close_at=800)
+    assert world.grasp_points[0] == (world.cfg.sim.wire.segments - 1, 1.0)
+    assert world.data.eq_active[world._eq_grip[0]]

@@ -176,6 +176,35 @@ def test_a_wire_under_the_gripper_is_reported_at_the_grasp_point(cfg):
         assert not t0.visible and t0.x is None
 
 
+def test_a_loose_tip_near_the_gripper_is_doubted_and_rows_carry_direction(cfg):
+    """A loose wire's tip within two wire widths of the gripper's silhouette is
+    reported with a lowered confidence (its shadow and edge eat the end first); each
+    measurement row carries the tip's direction and whether it is in the jaws."""
+    from scenes import scene
+
+    from cellctl.vision.pipeline import NEAR_GRIPPER_CONFIDENCE, measurement_rows
+
+    recipe, world, _renderer, f = scene(cfg, 1)
+    det = WireDetector(ColorTable.from_recipe(recipe), "BayerBG8",
+                       sheath_px=cfg.sim.sheath_exit_px)
+    free = det.detect(f.image)
+    tip = np.array([free[0].x, free[0].y])
+    u = np.array([free[0].ux, free[0].uy])
+    truth_u = world.tip_dirs_px()[0]
+    assert float(u @ truth_u) > math.cos(math.radians(5.0))   # the direction measured
+    near = tip + 70.0 * np.array([-u[1], u[0]])               # beside the end, not on it
+    doubted = det.detect(f.image, gripper_px=tuple(near))[0]
+    assert doubted.visible
+    assert doubted.confidence == pytest.approx(NEAR_GRIPPER_CONFIDENCE * free[0].confidence,
+                                               rel=0.2)
+    rows = measurement_rows(free, cfg.vision.min_confidence, strict=[True] * 4)
+    assert len(rows[0]) == 5 and rows[0][4] == 0.0
+    assert rows[0][2] == pytest.approx(u[0]) and rows[0][3] == pytest.approx(u[1])
+    held = det.detect(f.image, gripper_px=tuple(tip), held=0)
+    jaws = measurement_rows(held, cfg.vision.min_confidence)[0]
+    assert jaws[4] == 1.0 and math.isnan(jaws[2])              # in the jaws: no direction
+
+
 def test_colour_file_round_trip_and_errors(tmp_path, cfg, frames):
     recipe, fs = frames
     f = fs[0]
@@ -239,6 +268,53 @@ def test_estimator_goes_stale_and_follows_a_carried_wire():
             est.update(tc, [[400.0 + 1000.0 * tc + 5.0, 300.0]])
     pos, _ = est.predict(0.2)
     assert abs(pos[0][0] - (400.0 + 200.0 + 5.0)) < 1.5
+
+
+def _carrying(est, t_end, tip_at, at_jaws_every=0, misread=None):
+    """The gripper moving at 1000 px/s; a frame every 17 ms, 15 ms old, giving
+    `tip_at(t)` (a sighting in the jaws every `at_jaws_every` frames, a misread
+    (t0, t1, xy) far off)."""
+    n = 0
+    for k in range(int(t_end * 1000)):
+        t = k * 0.001
+        est.record_gripper(t, 400.0 + 1000.0 * t, 300.0, 1000.0, 0.0)
+        if k % 17 == 0 and k >= 17:
+            tc = t - 0.015
+            n += 1
+            jaws = at_jaws_every and n % at_jaws_every == 0
+            z = [400.0 + 1000.0 * tc, 300.0] if jaws else list(tip_at(tc))
+            if misread is not None and misread[0] <= tc <= misread[1]:
+                z, jaws = list(misread[2]), False
+            est.update(tc, [z], None, [jaws])
+
+
+def test_a_carried_wire_starts_where_it_was_last_seen_and_keeps_its_offset_in_the_jaws():
+    """Taken up, the held wire's offset is where its tip was last seen against the
+    gripper; sightings of it running under the jaws say it is held, not where."""
+    est = TipEstimator(1, 1 / 60)
+    est.record_gripper(0.0, 400.0, 300.0, 0.0, 0.0)
+    est.update(-0.02, [[406.0, 297.0]])             # seen before the jaws covered it
+    est.set_carrier(0)
+    _carrying(est, 0.2, None, at_jaws_every=1)     # only ever seen in the jaws
+    pos, _ = est.predict(0.2)
+    assert pos[0][0] == pytest.approx(400.0 + 200.0 + 6.0, abs=1.0)
+    assert pos[0][1] == pytest.approx(297.0, abs=1.0)
+
+
+def test_one_misread_frame_does_not_move_a_carried_wire_but_a_slip_does():
+    est = TipEstimator(1, 1 / 60)
+    est.set_carrier(0)
+    held = lambda tc: (400.0 + 1000.0 * tc + 5.0, 300.0)       # noqa: E731
+    _carrying(est, 0.3, held, misread=(0.15, 0.16, (250.0, 600.0)))
+    pos, _ = est.predict(0.3)
+    assert pos[0][0] == pytest.approx(705.0, abs=1.5)          # the misread ignored
+    est = TipEstimator(1, 1 / 60)
+    est.set_carrier(0)
+    slipped = lambda tc: held(tc) if tc < 0.15 else (560.0, 420.0)   # noqa: E731
+    _carrying(est, 0.3, slipped)
+    pos, _ = est.predict(0.3)
+    # three frames agree: the offset follows (it is where the wire lies, not held)
+    assert pos[0][1] == pytest.approx(420.0, abs=1.5)
 
 
 def test_from_config_is_the_one_construction_site(cfg):

@@ -30,7 +30,8 @@ def _one(args) -> dict:
     return {"seed": seed, "success": s["success"], "cycle_time_s": s["cycle_time_s"],
             "rt": s["sim_time_s"] / max(s["wall_time_s"], 1e-9), "fault": s["fault"],
             "silent_failure": unseated_without_fault,
-            "seat_error_mm": [w["mm"] for w in s["seat_error"] if w["seated"]]}
+            "seat_error_mm": [w["mm"] for w in s["seat_error"] if w["seated"]],
+            "releases": s["releases"]}
 
 
 def run(config_path: str, recipe: str = "usb4", seeds: int = 200, scenario: str = "random",
@@ -62,6 +63,7 @@ def run(config_path: str, recipe: str = "usb4", seeds: int = 200, scenario: str 
                             "min": round(float(np.min(rt)), 1)},
         "failures": [{"seed": r["seed"], "fault": r["fault"]} for r in rows if not r["success"]],
         "seat_error_mm": _seat_stats([e for r in rows for e in r["seat_error_mm"]]),
+        "release": _release_stats([e for r in rows for e in r["releases"]]),
         "silent_failures": sum(r["silent_failure"] for r in rows),
         "jobs": jobs, "cpus": os.cpu_count(),
     }
@@ -74,6 +76,22 @@ def _seat_stats(errors_mm: list[float]) -> dict:
     a = np.asarray(errors_mm)
     return {"wires": len(a), "median": round(float(np.median(a)), 3),
             "p99": round(float(np.percentile(a, 99)), 3), "max": round(float(a.max()), 3)}
+
+
+def _release_stats(releases: list[dict]) -> dict:
+    """Every placing release of the jaws (the controller opening them at a groove;
+    not a deliberate let-go): the true tip against the wire's own groove's centre
+    (the placement error, before the groove pulls the wire in), and where it went."""
+    placed = [r for r in releases if r["placed"]]
+    own = [r["error_mm"] for r in placed if r["into"] == r["wire"]]
+    a = np.asarray(own) if own else np.array([np.nan])
+    return {"releases": len(placed), "let_go": len(releases) - len(placed),
+            "into_own": len(own),
+            "into_other": sum(1 for r in placed if r["into"] not in (None, r["wire"])),
+            "loose": sum(1 for r in placed if r["into"] is None),
+            "error_mm": {"median": round(float(np.median(a)), 3) if own else None,
+                         "p99": round(float(np.percentile(a, 99)), 3) if own else None,
+                         "max": round(float(a.max()), 3) if own else None}}
 
 
 def render(res: dict) -> str:
@@ -91,6 +109,13 @@ def render(res: dict) -> str:
              f"min {res['realtime_factor']['min']:.1f}x  (one core per job, {res['jobs']} jobs)",
              f"  seat error         median {se['median']} mm   p99 {se['p99']} mm   "
              f"max {se['max']} mm  ({se['wires']} seated wires)"]
+    rl = res.get("release")
+    if rl is not None:
+        e = rl["error_mm"]
+        lines.append(f"  release error      median {e['median']} mm   p99 {e['p99']} mm   "
+                     f"max {e['max']} mm  ({rl['into_own']} of {rl['releases']} releases "
+                     f"into their own groove, {rl['into_other']} into another's, "
+                     f"{rl['loose']} outside every groove; {rl['let_go']} let go)")
     for f in res["failures"][:10]:
         lines.append(f"  failed: seed {f['seed']} ({f['fault']})")
     return "\n".join(lines)

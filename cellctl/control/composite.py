@@ -7,6 +7,9 @@ Eq. (8) is written for four wires; the same nested product extends to any N (a L
 cable's eight). Its time derivative ẋ_o is computed analytically from ẇ_i, ȧ_i
 and ẋ_i as the paper does below eq. (5) and eq. (8).
 
+The gripper is sent to grasp a wire at its approach point (`approach`): its tip, or
+a point behind the tip along the wire when the jaws close there
+(controller.grip.grasp_behind_m); eq. (3) is evaluated there for a wire not held.
 For the held wire, x in eq. (3) is where the gripper holds it: the tool point less
 the grasp offset frozen when manipulation started (`held`, `hox`, `hoy`). A jaw
 catches a tip up to a capture radius off its centre; measured from the tool point,
@@ -48,8 +51,12 @@ def evaluate(st: CompositeState, x: float, y: float, xd: float, yd: float,
              wires: list, wires_vel: list, grooves: list, home: tuple[float, float],
              grip_ok: list, a_gate: list,
              delta_I: float, kappa_I: float, delta_II: float, kappa_II: float,
-             held: int = -1, hox: float = 0.0, hoy: float = 0.0) -> None:
-    """Eqs. (3)–(8) and ẋ_o into `st`. (x, y), (xd, yd): gripper image point and velocity."""
+             held: int = -1, hox: float = 0.0, hoy: float = 0.0,
+             approach: list | None = None) -> None:
+    """Eqs. (3)–(8) and ẋ_o into `st`. (x, y), (xd, yd): gripper image point and velocity;
+    `approach`: where each wire is grasped (None: at its tip)."""
+    if approach is None:
+        approach = wires
     dI2, dII2 = delta_I * delta_I, delta_II * delta_II
     raw_w, raw_a, w_used, a_used = st.raw_w, st.raw_a, st.w, st.a
     P, Pd = 1.0, 0.0            # Π_{j<i}(1 − a_j) and its time derivative
@@ -58,10 +65,11 @@ def evaluate(st: CompositeState, x: float, y: float, xd: float, yd: float,
     for i, ((wx, wy), (wvx, wvy), (gx, gy)) in enumerate(
             zip(wires, wires_vel, grooves, strict=True)):
         # eq. (3)-(4): grasp status of wire i. Outside the region (f_i ≥ 0) w_i = 0.
-        ex, ey = x - wx, y - wy
         if i == held:
-            ex -= hox
-            ey -= hoy
+            ex, ey = x - wx - hox, y - wy - hoy
+        else:
+            px, py = approach[i]
+            ex, ey = x - px, y - py
         r2 = ex * ex + ey * ey
         if r2 >= dI2:
             w = 0.0
@@ -76,9 +84,12 @@ def evaluate(st: CompositeState, x: float, y: float, xd: float, yd: float,
             yc = w * gy + (1.0 - w) * wy
             xcd = wdot * (gx - wx) + (1.0 - w) * wvx
             ycd = wdot * (gy - wy) + (1.0 - w) * wvy
-        else:
+        elif i == held:
             w = 0.0
             xc, yc, xcd, ycd = wx, wy, wvx, wvy
+        else:
+            w = 0.0          # not in the jaws: x_ci = x_i, the place to grasp it
+            xc, yc, xcd, ycd = px, py, wvx, wvy
         w_used[i] = w
         # eq. (6)-(7): alignment status of wire i. Outside the region (h_i ≥ 0) a_i = 1.
         hx, hy = wx - gx, wy - gy

@@ -84,6 +84,15 @@ class ControlOutput:
                 f"V={self.V:.4g}, fault={self.fault})")
 
 
+def _image_handedness(camera, z_m: float) -> float:
+    """+1 when a turn about the vertical turns the image the same way (u, v), −1 when
+    the camera shows the table mirrored."""
+    c = camera.backproject(camera.cx, camera.cy, z_m)
+    o, ex, ey = camera.project(np.array([c, c + [1e-3, 0.0, 0.0], c + [0.0, 1e-3, 0.0]]))
+    a, b = ex - o, ey - o
+    return 1.0 if a[0] * b[1] - a[1] * b[0] >= 0.0 else -1.0
+
+
 def _three(v) -> list:
     """Three floats from an array, a list or a tuple (a driver's state is a list)."""
     tv = type(v)
@@ -121,6 +130,9 @@ class TwoLevelController:
         self._tau_acc = cc.accel_filter_s
         self._acc_max = cc.xo_accel_max_px_s2
         self._tau_off = cc.grasp_offset_filter_s
+        # the jaws close this far behind the tip, along the wire (px on the wire plane)
+        self._behind_px = cc.grip.grasp_behind_m * robot.camera.px_per_m(cc.z_work_m)
+        self._image_turn = _image_handedness(robot.camera, cc.z_work_m)
         v_ff = gains.v_max if cc.feedforward_max_px_s is None else cc.feedforward_max_px_s
         self._vff2 = v_ff * v_ff
         self._targets = list(self._grooves)
@@ -171,6 +183,9 @@ class TwoLevelController:
         n = self.n_wires
         self._wire_pos = [list(self._home) for _ in range(n)]
         self._wire_vel = [[0.0, 0.0] for _ in range(n)]
+        self._wire_dir = [[math.nan, math.nan] for _ in range(n)]
+        self._approach = [list(self._home) for _ in range(n)]
+        self._behind = [False] * n    # per wire: grasped behind its tip (else at it)
         self._known = [False] * n
         self._seen = [False] * n     # a position given this step (not NaN)
         self._seen_version = 0       # bumped when any of those changes
@@ -184,6 +199,7 @@ class TwoLevelController:
         self._switches_seen = -1
         self._grasp_off = [0.0, 0.0]
         self._grasp_off0 = (0.0, 0.0)
+        self._heading0 = 0.0
         self._manip_seen = False
         self._blocked = [False] * n
         self._any_blocked = False
@@ -198,11 +214,16 @@ class TwoLevelController:
 
     # ---- one 1 kHz cycle ----------------------------------------------------------
     def step(self, t: float, q, qd, wires_px, gripper_closed: bool,
-             wires_vel_px=None) -> ControlOutput:
-        """One cycle, in named stages: the state in → eq. (1) → the wires → the grasp
-        offset → groove blocking and the a-gates → eqs. (3)–(8) → hold still →
-        feed-forward limit → the gripper sequencer → ẍ_o → eqs. (9)–(12) → the
-        output stage."""
+             wires_vel_px=None, wires_dir=None) -> ControlOutput:
+        """One cycle, in named stages: the state in → eq. (1) → the wires and where to
+        grasp them → the grasp offset → groove blocking and the a-gates → eqs. (3)–(8)
+        → hold still → feed-forward limit → the gripper sequencer → ẍ_o →
+        eqs. (9)–(12) → the output stage.
+
+        `wires_dir`: (N, 2) unit vectors along each wire towards its tip, as measured
+        (NaN rows: not measured, the last holds); with grip.grasp_behind_m > 0 the
+        jaws close that far behind the tip along it. None: every wire is grasped at
+        its tip."""
         out = self.out
         dt = self._dt_nominal if self._t_prev is None else t - self._t_prev
         if not dt > 0.0:
@@ -218,17 +239,20 @@ class TwoLevelController:
 
         u, v, J, Jd, ud, vd = self._kinematics(q0, q1, q2, qd0, qd1, qd2)   # eq. (1)
         self._update_wires(dt, wires_px, wires_vel_px)
+        approach = self._wire_pos
+        if self._behind_px > 0.0 and wires_dir is not None:
+            approach = self._update_approach(wires_dir)
         seq = self.seq
         held = seq.held
         if held is not None or self._manip_seen:
-            targets, hidx, hox, hoy = self._grasp_offset(dt, held, u, v, ud, vd)
+            targets, hidx, hox, hoy = self._grasp_offset(dt, held, u, v, ud, vd, q0 + q1)
         else:
             targets, hidx, hox, hoy = self._grooves, -1, 0.0, 0.0
         self._gates(held)
         st = self._st
         evaluate(st, u, v, ud, vd, self._wire_pos, self._wire_vel, targets, self._home,
                  seq.grip_ok, self._a_gate, self._dI, self._kI, self._dII, self._kII,
-                 hidx, hox, hoy)                                          # eqs. (3)–(8)
+                 hidx, hox, hoy, approach)                                # eqs. (3)–(8)
         if held is not None:
             targets[held] = self._grooves[held]
             self._hold_still(held, u, v)
@@ -239,7 +263,7 @@ class TwoLevelController:
         hx, hy = u - self._home[0], v - self._home[1]
         event = seq.update(t, u, v, math.sqrt(ud * ud + vd * vd), target, self._wire_pos,
                            self._grooves, self._known, st, gripper_closed,
-                           hx * hx + hy * hy)
+                           hx * hx + hy * hy, approach)
         self._filter_xo_accel(dt, xdo0, xdo1)
         if seq.fault is not None:
             self._fault = seq.fault
@@ -266,15 +290,54 @@ class TwoLevelController:
         return out
 
     # ---- the stages of step() --------------------------------------------------------
+    # A wire is grasped behind its tip only when its end points towards its groove
+    # (within ~55°, with hysteresis): held behind the tip, the end keeps its heading in
+    # the jaws, so an end pointing away would have to be carried past the groove by
+    # its own length, beyond where the wire reaches. Pointing elsewhere, it is grasped
+    # at the tip and pivots in the jaws to follow.
+    BEHIND_ON_COS, BEHIND_OFF_COS = 0.6, 0.4
+
+    def _update_approach(self, wires_dir) -> list:
+        """Where each wire is to be grasped: `grasp_behind_m` behind its tip along its
+        measured direction (the last one measured holds) when its end points towards
+        its groove; at the tip otherwise, or when no direction was ever measured."""
+        rows = wires_dir.tolist() if type(wires_dir) is np.ndarray else wires_dir
+        d_px = self._behind_px
+        behind = self._behind
+        for i, (tip, last, ap) in enumerate(zip(self._wire_pos, self._wire_dir,
+                                                self._approach, strict=True)):
+            ux, uy = rows[i]
+            c = ux + uy
+            if c - c == 0.0:
+                last[0], last[1] = ux, uy
+            ux, uy = last
+            c = ux + uy
+            if c - c != 0.0:
+                ap[0], ap[1] = tip
+                continue
+            gx, gy = self._grooves[i]
+            dx, dy = gx - tip[0], gy - tip[1]
+            dist = math.sqrt(dx * dx + dy * dy)
+            if dist > 0.0:
+                cos = (ux * dx + uy * dy) / dist
+                behind[i] = cos > (self.BEHIND_OFF_COS if behind[i] else self.BEHIND_ON_COS)
+            if behind[i]:
+                ap[0], ap[1] = tip[0] - d_px * ux, tip[1] - d_px * uy
+            else:
+                ap[0], ap[1] = tip
+        return self._approach
+
     def _grasp_offset(self, dt: float, held: int | None, u: float, v: float, ud: float,
-                      vd: float) -> tuple[list, int, float, float]:
+                      vd: float, heading_rad: float) -> tuple[list, int, float, float]:
         """The held wire's offset from the tool point; returns the targets of eq. (5)
         (the held wire's groove shifted by the offset) and eq. (3)'s grasp point.
 
         Paper Sec. IV: "an offsetted desired position". The jaws hold the wire a few px
         from the tool point: the gripper is aimed so that the *wire* lands on x_di, at
         x_di + (x − x_i) filtered over `grasp_offset_filter_s`; eq. (3) is evaluated at
-        the grasp point, the tool point less the offset frozen when manipulation began."""
+        the grasp point, the tool point less the offset frozen when manipulation began,
+        turned with the jaws: on a SCARA the gripper turns with the arm (shoulder +
+        elbow, `heading_rad`), and a wire held behind its tip turns its tip with it."""
         seq = self.seq
         manip = held is not None and seq.grip_ok[held]
         if manip is not self._manip_seen:
@@ -283,6 +346,9 @@ class TwoLevelController:
                 wp = self._wire_pos[held]
                 self._grasp_off0 = (u - wp[0], v - wp[1])
                 self._grasp_off[0], self._grasp_off[1] = self._grasp_off0
+                self._heading0 = heading_rad
+                if self._behind_px > 0.0:
+                    self.seq.reach_px = math.hypot(*self._grasp_off0) + self._dI
         if not manip:
             return self._grooves, -1, 0.0, 0.0
         off = self._grasp_off
@@ -300,7 +366,16 @@ class TwoLevelController:
         gx, gy = self._grooves[held]
         targets = self._targets
         targets[held] = (gx + off[0], gy + off[1])
+        if self._behind_px > 0.0:
+            # Held behind its tip, the end swings and lags the jaws: eq. (3) at the
+            # offset as measured (filtered), and the sequencer calls the wire lost
+            # only when its tip is farther from the jaws than the wire between them.
+            return targets, held, off[0], off[1]
         hox, hoy = self._grasp_off0
+        turn = self._image_turn * (heading_rad - self._heading0)
+        if turn != 0.0:
+            c, sn = math.cos(turn), math.sin(turn)
+            hox, hoy = c * hox - sn * hoy, sn * hox + c * hoy
         return targets, held, hox, hoy
 
     def _gates(self, held: int | None) -> None:

@@ -43,6 +43,9 @@ class GripSequencer:
         self.seen = [False] * self.n
         self.all_seen = False
         self.lost_since: float | None = None
+        # a wire held behind its tip: lost when its tip is farther than this from the
+        # jaws (set by the controller at the grasp; 0: eq. (3) alone decides)
+        self.reach_px = 0.0
         self.realign_since: float | None = None
         self.escape_since: list[float | None] = [None] * self.n
         self.home_reported = False
@@ -114,8 +117,10 @@ class GripSequencer:
 
     def update(self, t: float, x: float, y: float, speed: float, target: int | None,
                wires: list, grooves: list, known: list, st: CompositeState,
-               gripper_closed: bool, home_dist2: float) -> tuple | None:
+               gripper_closed: bool, home_dist2: float, approach: list | None = None
+               ) -> tuple | None:
         """Advance one step; returns a (Decision, wire) the step made, or None.
+        `wires`: the tips; `approach`: where each is grasped (None: at the tip).
 
         First the bookkeeping every phase shares (wires seen for the first time, seated
         wires that escaped), then the phase's own step."""
@@ -134,12 +139,13 @@ class GripSequencer:
         if ph is Phase.CLOSE:
             return self._closing(t, target, gripper_closed, event)
         if ph is Phase.MANIPULATE:
-            return self._manipulating(t, target, wires, grooves, st, at_rest, event)
+            return self._manipulating(t, x, y, target, wires, grooves, st, at_rest, event)
         if ph is Phase.RELEASE:
             return self._releasing(t, gripper_closed, event)
         if ph is Phase.RECOVER and not self._recovered(t, gripper_closed):
             return event
-        return self._free(t, x, y, target, wires, known, at_rest, home_dist2, event)
+        return self._free(t, x, y, target, wires if approach is None else approach, known,
+                          at_rest, home_dist2, event)
 
     def _first_sightings(self, known: list, st: CompositeState) -> None:
         for i in range(self.n):
@@ -171,14 +177,16 @@ class GripSequencer:
             return (Decision.LOST_GRIP, i)
         return event
 
-    def _manipulating(self, t: float, target: int | None, wires: list, grooves: list,
+    def _manipulating(self, t: float, x: float, y: float, target: int | None, wires: list,
+                      grooves: list,
                       st: CompositeState, at_rest: bool, event: tuple | None) -> tuple | None:
         """MANIPULATE: the held wire is carried to its groove; lost, outranked or there."""
         cfg, i = self.cfg, self.held
         if self._outranked(t, target):
             self._let_go(t, Phase.RECOVER)
             return event or (Decision.REALIGN, i)
-        if st.raw_w[i] < 0.5:
+        wx, wy = wires[i]
+        if st.raw_w[i] < 0.5 or self._out_of_reach(x, y, wx, wy):
             if self.lost_since is None:
                 self.lost_since = t
             elif t - self.lost_since >= cfg.lost_window_s:
@@ -191,7 +199,6 @@ class GripSequencer:
                 return (Decision.LOST_GRIP, i)
         else:
             self.lost_since = None
-        wx, wy = wires[i]
         gx, gy = grooves[i]
         ex, ey = wx - gx, wy - gy
         if ex * ex + ey * ey <= self.seat_r2 and at_rest:
@@ -199,6 +206,10 @@ class GripSequencer:
             self.phase = Phase.RELEASE
             self.t_mark = t
         return event
+
+    def _out_of_reach(self, x: float, y: float, wx: float, wy: float) -> bool:
+        r = self.reach_px
+        return r > 0.0 and (wx - x) * (wx - x) + (wy - y) * (wy - y) > r * r
 
     def _releasing(self, t: float, gripper_closed: bool, event: tuple | None
                    ) -> tuple | None:
@@ -224,11 +235,11 @@ class GripSequencer:
             return True
         return False
 
-    def _free(self, t: float, x: float, y: float, target: int | None, wires: list,
+    def _free(self, t: float, x: float, y: float, target: int | None, approach: list,
               known: list, at_rest: bool, home_dist2: float, event: tuple | None
               ) -> tuple | None:
         """Gripper open, nothing held (GRASP, HOME, WAIT): eq. (8) chooses where to go;
-        close when on the target's tip and nearly at rest."""
+        close when on the target's grasp point and nearly at rest."""
         if target is None:
             self.phase = Phase.HOME
             if not self.home_reported and home_dist2 <= 4.0 and at_rest:
@@ -240,7 +251,7 @@ class GripSequencer:
             self.phase = Phase.WAIT
             return event
         self.phase = Phase.GRASP
-        wx, wy = wires[target]
+        wx, wy = approach[target]
         ex, ey = x - wx, y - wy
         if ex * ex + ey * ey <= self.close_r2 and at_rest:
             self.grip = True

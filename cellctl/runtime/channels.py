@@ -75,7 +75,8 @@ def world_layout(n_wires: int, points_per_wire: int) -> Layout:
         ("t_s", 1), ("cable_id", 1), ("seed", 1), ("frame", 1), ("tool_px", 2),
         ("gripper_closed", 1), ("held", 1), ("carrier", 1), ("gripper_px", 2),
         ("gripper_vel", 2), ("seated", n_wires), ("known", n_wires),
-        ("tips_px", 2 * n_wires), ("points_m", 2 * n_wires * points_per_wire),
+        ("tips_px", 2 * n_wires), ("tip_dirs", 2 * n_wires),
+        ("points_m", 2 * n_wires * points_per_wire),
         ("ring_head", 1), ("ring", 3 * RING),
     ])
 
@@ -86,6 +87,7 @@ def vision_layout(n_wires: int) -> Layout:
         ("offset", 2), ("offset_ok", 1), ("pos", 2 * n_wires), ("vel", 2 * n_wires),
         ("t_meas", n_wires), ("t_seen", n_wires), ("valid", n_wires),
         ("confidence", n_wires),     # the detector's, of the newest frame (telemetry)
+        ("dir", 2 * n_wires),        # each wire's direction at its tip, last measured
     ])
 
 

@@ -349,7 +349,8 @@ class ControlProcess:
                 *w.tool_px().tolist(), 1.0 if w.gripper_closed else 0.0,
                 -1.0 if held is None else float(held), -1.0 if carried is None else float(carried),
                 *out.x_px, *out.xd_px_s, *[float(s) for s in ctrl.seated],
-                *[float(k) for k in ctrl.wires_known], *w.tips_px().ravel().tolist()]
+                *[float(k) for k in ctrl.wires_known], *w.tips_px().ravel().tolist(),
+                *w.tip_dirs_px().ravel().tolist()]
         blk = self.ch.world
         blk.begin()
         blk.data[:len(vals)] = vals

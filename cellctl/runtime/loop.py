@@ -119,7 +119,7 @@ class ControlLoop:
             mode = self._vision_gate(t, js.q)
         event = None
         if mode is Mode.RUNNING:
-            out = ctrl.step(t, js.q, js.qd, pos, gs.closed, vel)
+            out = ctrl.step(t, js.q, js.qd, pos, gs.closed, vel, wires.dirs)
             x, xd = out.x_px, out.xd_px_s
             wires.record_gripper(t, x[0], x[1], xd[0], xd[1])
             event = out.event

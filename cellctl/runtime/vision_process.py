@@ -62,6 +62,7 @@ class VisionProcess:
         self._tm = [0.0] * self.n
         self._ts = [0.0] * self.n
         self._conf = [0.0] * self.n        # the detector's confidence per wire, newest frame
+        self._dir = [math.nan] * (2 * self.n)   # each wire's direction at its tip
 
     def _wv(self, name: str) -> np.ndarray:
         off, size = self._w[name]
@@ -92,7 +93,7 @@ class VisionProcess:
 
     # ---- per frame --------------------------------------------------------------
     def _frame(self) -> None:
-        from cellctl.vision.pipeline import measurements, predicted_with_seated
+        from cellctl.vision.pipeline import measurement_rows, predicted_with_seated
 
         v = self.view
         t_cap = v.t
@@ -115,10 +116,13 @@ class VisionProcess:
             seated = self._wv("seated") > 0.5
             known = self._wv("known") > 0.5
             strict = [bool(s or k) for s, k in zip(seated, known, strict=True)]
-            tips = np.array(measurements(tips, self.cfg.vision.min_confidence, strict), float)
+            tips = np.array(measurement_rows(tips, self.cfg.vision.min_confidence, strict),
+                            float)
         else:
             truth = self._wv("tips_px").reshape(self.n, 2)
-            tips = truth + self.rng.normal(0.0, self.cfg.sim.camera_noise_px, truth.shape)
+            tips = np.hstack([
+                truth + self.rng.normal(0.0, self.cfg.sim.camera_noise_px, truth.shape),
+                self._wv("tip_dirs").reshape(self.n, 2), np.zeros((self.n, 1))])
             self._conf = [1.0 if math.isfinite(x) else 0.0 for x in tips[:, 0]]
         for f in self.faults:
             if f.active(t_cap):
@@ -141,13 +145,15 @@ class VisionProcess:
         while self.pending and self.pending[0][0] <= now_t + 1e-9:
             _due, t_cap, tips, _g, carrier = self.pending.popleft()
             est.set_carrier(None if carrier < 0 else carrier)
-            est.update(t_cap, tips)
+            est.update(t_cap, [r[:2] for r in tips], [r[2:4] for r in tips],
+                       [r[4] > 0.5 for r in tips])
             self.frames += 1
             self._publish(t_cap)
 
     def _publish(self, t_cap: float, frame: float | None = None) -> None:
         est = self.est
-        carrier, ox, oy, ok = est.export_state(self._pos, self._vel, self._tm, self._ts)
+        carrier, ox, oy, ok = est.export_state(self._pos, self._vel, self._tm, self._ts,
+                                               self._dir)
         valid = [1.0 if math.isfinite(self._pos[2 * i]) else 0.0 for i in range(self.n)]
         pos = self._pos
         if self.poison:
@@ -157,7 +163,7 @@ class VisionProcess:
             valid[0] = 1.0
         fid = float(self.frames) if frame is None else frame
         vals = [fid, t_cap, float(self.cable_id), time.monotonic(), float(carrier), ox, oy, ok,
-                *pos, *self._vel, *self._tm, *self._ts, *valid, *self._conf]
+                *pos, *self._vel, *self._tm, *self._ts, *valid, *self._conf, *self._dir]
         self.ch.vision.put(0, vals)
 
     # ---- the loop -----------------------------------------------------------------
@@ -190,7 +196,7 @@ class VisionProcess:
     def _device_frame(self) -> None:
         """One frame of a real (or HIL) camera: stamped by the camera, mapped to the
         loop's clock, detected, and given to the estimator at once (its latency is real)."""
-        from cellctl.vision.pipeline import measurements, predicted_with_seated
+        from cellctl.vision.pipeline import measurement_rows, predicted_with_seated
 
         frame = self.camera.latest()
         if frame is None or frame.id == self._last_frame_id or self.frozen:
@@ -207,12 +213,13 @@ class VisionProcess:
         self._conf = [t.confidence if t.visible else 0.0 for t in tips]
         strict = [bool(s or k) for s, k in zip(self._wv("seated") > 0.5,
                                                 self._wv("known") > 0.5, strict=True)]
-        tips = measurements(tips, self.cfg.vision.min_confidence, strict)
+        rows = measurement_rows(tips, self.cfg.vision.min_confidence, strict)
         gv = self._wv("gripper_vel")
         self.est.record_gripper(t_cap, gx, gy, float(gv[0]), float(gv[1]))
         carrier = int(self._wv("carrier")[0])
         self.est.set_carrier(None if carrier < 0 else carrier)
-        self.est.update(t_cap, tips)
+        self.est.update(t_cap, [r[:2] for r in rows], [r[2:4] for r in rows],
+                        [r[4] > 0.5 for r in rows])
         self.frames += 1
         self._publish(t_cap)
 

@@ -6,8 +6,9 @@ its own tick time.
 - `SharedWires` (cellctl.runtime.channels): in the control process, the estimator
   state the vision process published into shared memory.
 
-Both give `at(t, carried)` → (positions, velocities) at t, `record_gripper` for the
-carried-wire mode, and `t_last_frame` for the supervisor.
+Both give `at(t, carried)` → (positions, velocities) at t, `dirs` (each wire's
+direction at its tip, as last measured), `record_gripper` for the carried-wire
+mode, and `t_last_frame` for the supervisor.
 """
 
 from __future__ import annotations
@@ -37,13 +38,18 @@ class FeedWires:
     def at(self, t: float, carried: int | None):
         est = self.est
         for t_cap, _fid, tips, truth in self.feed.poll(t):
-            est.update(t_cap, tips.tolist())
+            est.update(t_cap, tips[:, :2].tolist(), tips[:, 2:4].tolist(),
+                       (tips[:, 4] > 0.5).tolist())
             self.t_last_frame = t
             self.frames += 1
             if self.on_frame is not None:
                 self.on_frame(t_cap, truth)
         est.set_carrier(carried)
         return est.predict(t)
+
+    @property
+    def dirs(self) -> list:
+        return self.est.dirs
 
     def record_gripper(self, t: float, x: float, y: float, xd: float, yd: float) -> None:
         self.est.record_gripper(t, x, y, xd, yd)
@@ -107,11 +113,16 @@ class SharedWires:
         off = self._view("offset")
         self.est.load_state(pos, self._view("vel").tolist(), self._view("t_meas").tolist(),
                             self._view("t_seen").tolist(), int(self._view("carrier")[0]),
-                            float(off[0]), float(off[1]), self._view("offset_ok")[0] > 0.5)
+                            float(off[0]), float(off[1]), self._view("offset_ok")[0] > 0.5,
+                            self._view("dir").tolist())
         if frame != self._last_frame_id:
             self._last_frame_id = frame
             self.t_last_frame = t
             self.frames += 1
+
+    @property
+    def dirs(self) -> list:
+        return self.est.dirs
 
     def record_gripper(self, t: float, x: float, y: float, xd: float, yd: float) -> None:
         self.est.record_gripper(t, x, y, xd, yd)

@@ -13,12 +13,23 @@ then it is extrapolated for at most `horizon_frames` frame periods past its last
 detection and held there (an occluded loose wire does not move by itself, and a
 velocity estimated while the gripper's silhouette crept over its end would drift).
 
+Direction. A detection may carry the wire's direction at its tip (a unit vector
+towards the tip); the newest one measured is kept per wire (`dirs`), for the
+controller to grasp the wire behind its tip. It is not filtered: the detector's
+axis is fitted over several wire widths already, and a wire bends when it moves.
+
 Carried wire. While the gripper holds wire i (`set_carrier(i)`), the tip moves with
 the gripper, whose image position the loop knows every millisecond
 (`record_gripper`). The estimator then filters the offset between each detection
 and the gripper's position *at the detection's capture time* — a comparison with no
 latency in it — and predicts x_i(t) = x(t) + offset. Camera lag disappears from
 the held wire, and a wire that slips out shows as a growing offset at once.
+The offset starts as where the wire was last seen against the gripper when it was
+taken up (the jaws cover a tip held at its end: that sighting is the last true one).
+A sighting "in the jaws" (`at_jaws`: the detector saw the wire run under the
+gripper) says the wire is still held, not where its tip is: it keeps the offset. A
+sighting more than `gate_px` off the held position moves the offset only when
+`confirm_frames` agree (one misread frame must not read as a slip).
 """
 
 from __future__ import annotations
@@ -52,6 +63,7 @@ class TipEstimator:
         self._jump: list[list | None] = [None] * n   # [x, y, count] of a held-back jump
         self.out_pos = [[math.nan, math.nan] for _ in range(n)]
         self.out_vel = [[0.0, 0.0] for _ in range(n)]
+        self.dirs = [[math.nan, math.nan] for _ in range(n)]
         self.carrier: int | None = None
         self.offset = [0.0, 0.0]
         self._offset_ok = False
@@ -63,6 +75,13 @@ class TipEstimator:
         if wire != self.carrier:
             self.carrier = wire
             self._offset_ok = False
+            if wire is not None and math.isfinite(self.pos[wire][0]) and self._gk:
+                _t, gx, gy, _xd, _yd = self._g_now
+                self.offset[0] = self.pos[wire][0] - gx
+                self.offset[1] = self.pos[wire][1] - gy
+                self._offset_ok = True
+            if wire is not None:
+                self._jump[wire] = None
 
     def record_gripper(self, t: float, x: float, y: float, xd: float, yd: float) -> None:
         """The gripper's image position and velocity at control time t."""
@@ -83,8 +102,12 @@ class TipEstimator:
             k = j
         return None
 
-    def update(self, t_capture: float, tips) -> None:
-        """One frame's detections, (N, 2) pixels, NaN rows for wires not seen."""
+    def update(self, t_capture: float, tips, dirs=None, at_jaws=None) -> None:
+        """One frame's detections, (N, 2) pixels, NaN rows for wires not seen; `dirs`
+        (N, 2) their directions at the tip where measured (NaN rows: not); `at_jaws`
+        (N,) true where the sighting is of the wire running under the gripper."""
+        if dirs is not None:
+            self._take_dirs(tips, dirs)
         a, b = self.alpha, self.beta
         for i, (zx, zy) in enumerate(tips):
             if not (math.isfinite(zx) and math.isfinite(zy)):
@@ -92,13 +115,9 @@ class TipEstimator:
             if i == self.carrier:
                 g = self._gripper_at(t_capture)
                 if g is not None:
-                    ox, oy = zx - g[0], zy - g[1]
-                    if self._offset_ok:
-                        self.offset[0] += a * (ox - self.offset[0])
-                        self.offset[1] += a * (oy - self.offset[1])
-                    else:
-                        self.offset[0], self.offset[1] = ox, oy
-                        self._offset_ok = True
+                    self._update_carried(i, t_capture, zx, zy, g,
+                                         bool(at_jaws is not None and at_jaws[i]))
+                    continue
             p, v = self.pos[i], self.vel[i]
             dt = t_capture - self.t_meas[i]
             if not math.isfinite(p[0]) or dt <= 0 or dt > self.stale_s:
@@ -107,15 +126,9 @@ class TipEstimator:
                 px, py = p[0] + v[0] * dt, p[1] + v[1] * dt
                 rx, ry = zx - px, zy - py
                 if rx * rx + ry * ry > self.gate * self.gate and i != self.carrier:
-                    j = self._jump[i]
-                    if j is None or (zx - j[0]) ** 2 + (zy - j[1]) ** 2 > self.gate ** 2:
-                        self._jump[i] = [zx, zy, 1]
-                    else:
-                        j[0], j[1], j[2] = zx, zy, j[2] + 1
-                        if j[2] >= self.confirm:
-                            p[0], p[1], v[0], v[1] = zx, zy, 0.0, 0.0
-                            self._jump[i] = None
-                            self.t_meas[i] = t_capture
+                    if self._jump_confirmed(i, zx, zy):
+                        p[0], p[1], v[0], v[1] = zx, zy, 0.0, 0.0
+                        self.t_meas[i] = t_capture
                     self.t_seen[i] = t_capture
                     continue
                 else:
@@ -125,6 +138,49 @@ class TipEstimator:
                     v[1] += b / dt * ry
             self.t_meas[i] = t_capture
             self.t_seen[i] = t_capture
+
+    def _jump_confirmed(self, i: int, x: float, y: float) -> bool:
+        """A sighting of wire i beyond the gate, at (x, y): True once `confirm_frames`
+        in a row agree on that place (within the gate of each other)."""
+        j = self._jump[i]
+        if j is None or (x - j[0]) ** 2 + (y - j[1]) ** 2 > self.gate ** 2:
+            self._jump[i] = [x, y, 1]
+            return False
+        j[0], j[1], j[2] = x, y, j[2] + 1
+        if j[2] >= self.confirm:
+            self._jump[i] = None
+            return True
+        return False
+
+    def _update_carried(self, i: int, t: float, zx: float, zy: float, g, at_jaws: bool
+                        ) -> None:
+        """A sighting of the held wire: the offset from the jaws, filtered (module
+        docstring); its position state follows the jaws."""
+        off = self.offset
+        if not at_jaws:
+            ox, oy = zx - g[0], zy - g[1]
+            if not self._offset_ok:
+                off[0], off[1] = ox, oy
+                self._offset_ok = True
+            elif (ox - off[0]) ** 2 + (oy - off[1]) ** 2 <= self.gate * self.gate:
+                self._jump[i] = None
+                off[0] += self.alpha * (ox - off[0])
+                off[1] += self.alpha * (oy - off[1])
+            elif self._jump_confirmed(i, ox, oy):
+                off[0], off[1] = ox, oy
+        elif not self._offset_ok:
+            return      # in the jaws, but where in them is not known yet
+        p, v = self.pos[i], self.vel[i]
+        p[0], p[1] = g[0] + off[0], g[1] + off[1]
+        v[0] = v[1] = 0.0
+        self.t_meas[i] = t
+        self.t_seen[i] = t
+
+    def _take_dirs(self, tips, dirs) -> None:
+        for (zx, zy), (ux, uy), d in zip(tips, dirs, self.dirs, strict=True):
+            c = zx + zy + ux + uy
+            if c - c == 0.0:
+                d[0], d[1] = ux, uy
 
     def predict(self, t: float) -> tuple[list, list]:
         """Positions and velocities at time t (preallocated lists, overwritten)."""
@@ -152,9 +208,13 @@ class TipEstimator:
         return self.out_pos, self.out_vel
 
     # ---- across processes: the vision process filters, the control loop predicts ----
-    def export_state(self, pos: list, vel: list, t_meas: list, t_seen: list) -> tuple:
-        """Fill flat lists (2N, 2N, N, N) with the filter state; returns
+    def export_state(self, pos: list, vel: list, t_meas: list, t_seen: list,
+                     dirs: list | None = None) -> tuple:
+        """Fill flat lists (2N, 2N, N, N[, 2N]) with the filter state; returns
         (carrier, offset_x, offset_y, offset_ok) of the carried-wire mode."""
+        if dirs is not None:
+            for i, (ux, uy) in enumerate(self.dirs):
+                dirs[2 * i], dirs[2 * i + 1] = ux, uy
         for i in range(self.n):
             pos[2 * i], pos[2 * i + 1] = self.pos[i]
             vel[2 * i], vel[2 * i + 1] = self.vel[i]
@@ -164,7 +224,7 @@ class TipEstimator:
         return carrier, self.offset[0], self.offset[1], 1.0 if self._offset_ok else 0.0
 
     def load_state(self, pos, vel, t_meas, t_seen, carrier: int, offset_x: float,
-                   offset_y: float, offset_ok: bool) -> None:
+                   offset_y: float, offset_ok: bool, dirs=None) -> None:
         """Take the filter state another estimator exported. The carried-wire offset
         is used only while both sides agree on the carrier (at a hand-over the other
         side has not filtered the new one yet)."""
@@ -174,6 +234,9 @@ class TipEstimator:
             v[0], v[1] = vel[2 * i], vel[2 * i + 1]
             self.t_meas[i] = t_meas[i]
             self.t_seen[i] = t_seen[i]
+        if dirs is not None:
+            for i, d in enumerate(self.dirs):
+                d[0], d[1] = dirs[2 * i], dirs[2 * i + 1]
         mine = -1 if self.carrier is None else self.carrier
         self._offset_ok = bool(offset_ok) and carrier == mine
         self.offset[0], self.offset[1] = offset_x, offset_y

@@ -12,18 +12,22 @@ from __future__ import annotations
 import numpy as np
 
 COVERED_END_CONFIDENCE = 0.3
+# binned px past the end where a covering wire is looked for: out to ~3 radii, as a
+# covering tube's dark rim and shading (a radius and more) fall outside every colour's
+# band and only its body beyond shows in its own
+PROBE_STEPS = (1.0, 2.5, 4.0, 6.0, 8.0, 10.0, 12.0, 14.0)
 
 
 def end_covered(others: np.ndarray, own: np.ndarray, tx: float, ty: float, ux: float,
                 uy: float, r: float) -> bool:
     """Another wire lies just beyond the end at (tx, ty) (the insulation's end on the
-    axis; direction u, radius r): probes 1–10 px past it, on the axis and r/2 either
+    axis; direction u, radius r): probes 1–14 px past it, on the axis and r/2 either
     side. A covering
     tube shows few pixels in its own colour's band near its edge — a dark rim, then
     its shading, then a highlight — so the probes reach across it."""
     h, w = others.shape
     hits = 0
-    for k in (1.0, 2.5, 4.0, 6.0, 8.0, 10.0):
+    for k in PROBE_STEPS:
         fx, fy = tx + k * ux, ty + k * uy
         for s in (-0.5 * r, 0.0, 0.5 * r):
             x, y = round(fx - s * uy), round(fy + s * ux)

@@ -42,6 +42,9 @@ from cellctl.vision.occlusion import COVERED_END_CONFIDENCE, touches, under_anot
 from cellctl.vision.tip import insulation_end
 from cellctl.vision.wire_end import CELL, free_end, lying_wires, wire_evidence
 
+NEAR_GRIPPER_WIDTHS = 2.0       # wire widths beyond the gripper's silhouette
+NEAR_GRIPPER_CONFIDENCE = 0.3
+
 
 @dataclass
 class WireTip:
@@ -51,6 +54,9 @@ class WireTip:
     visible: bool
     confidence: float
     at_gripper: bool = False
+    # the wire's direction at its tip, a unit vector towards the tip (None: unknown)
+    ux: float | None = None
+    uy: float | None = None
 
     def as_json(self) -> dict:
         def r(v):
@@ -72,6 +78,9 @@ class WireDetector:
         self.r_bin = wire_width_px / 4.0            # wire radius in binned px
         self.window = int(window_px)                # full-res half-size of a tracking window
         self.grip_r_bin = (gripper_radius_px + 4.0) / 2.0
+        # a loose wire's tip this near the gripper may be cut short by its silhouette,
+        # the shadow it casts or the jaws' edge: reported with NEAR_GRIPPER_CONFIDENCE
+        self.near_gripper_px = gripper_radius_px + NEAR_GRIPPER_WIDTHS * wire_width_px
         self.sheath_px = np.array(sheath_px, float)   # full-res; re-located on re-acquire
         self._bounds = [c.bounds() for c in colors.wires]
         self._sheath_bounds = colors.sheath.bounds()
@@ -133,18 +142,46 @@ class WireDetector:
         self.last_reacquired = todo
         tips = [WireTip(t.color, None, None, False, 0.0) if t.at_gripper and i != held else t
                 for i, t in enumerate(tips)]
+        if gripper_px is not None:
+            self._doubt_near_gripper(tips, gripper_px, held)
         if self.lens is not None:
-            seen = [t for t in tips if t.visible]
-            if seen:
-                for t, (x, y) in zip(seen, self.lens.undistort([(t.x, t.y) for t in seen]),
-                                     strict=True):
-                    t.x, t.y = float(x), float(y)
+            self._undistort(tips)
         t2 = time.perf_counter()
         self.timing_ms = {"track": (t1 - t0) * 1e3, "reacquire": (t2 - t1) * 1e3,
                           "total": (t2 - t0) * 1e3}
         return tips
 
     # ---- internals --------------------------------------------------------------
+    def _doubt_near_gripper(self, tips: list[WireTip], gripper_px, held: int | None) -> None:
+        """Lower the confidence of loose wires' tips near the gripper (raw pixels):
+        as the gripper closes in on a tip, its silhouette and shadow eat the wire's
+        end first, and the tip seen moves back along the wire (~12 px at 1 wire width
+        from the silhouette, measured). The estimator keeps the tip seen before."""
+        gx, gy = float(gripper_px[0]), float(gripper_px[1])
+        r2 = self.near_gripper_px ** 2
+        for i, t in enumerate(tips):
+            if i == held or not t.visible or t.at_gripper:
+                continue
+            if (t.x - gx) ** 2 + (t.y - gy) ** 2 < r2:
+                t.confidence *= NEAR_GRIPPER_CONFIDENCE
+
+    def _undistort(self, tips: list[WireTip]) -> None:
+        """Tips and their directions from raw to pinhole pixels (a direction through
+        a point a few wire widths along it)."""
+        seen = [t for t in tips if t.visible]
+        if not seen:
+            return
+        pts = [(t.x, t.y) for t in seen]
+        ahead = [(t.x + 40.0 * (t.ux or 0.0), t.y + 40.0 * (t.uy or 0.0)) for t in seen]
+        und = self.lens.undistort(pts + ahead)
+        for k, t in enumerate(seen):
+            (x, y), (ax, ay) = und[k], und[k + len(seen)]
+            t.x, t.y = float(x), float(y)
+            if t.ux is not None:
+                n = math.hypot(ax - x, ay - y)
+                if n > 0.0:
+                    t.ux, t.uy = float((ax - x) / n), float((ay - y) / n)
+
     def _check(self, image: np.ndarray) -> None:
         from cellctl.vision.bayer import ImageFormatError
 
@@ -248,7 +285,8 @@ class WireDetector:
         if others is not None and under_another_wire(others, m, end.tx, end.ty, end.ux,
                                                      end.uy, r, end.band_xs, end.band_ys):
             conf *= COVERED_END_CONFIDENCE
-        return WireTip(name, 2.0 * (end.tx + ox) + 0.5, 2.0 * (end.ty + oy) + 0.5, True, conf)
+        return WireTip(name, 2.0 * (end.tx + ox) + 0.5, 2.0 * (end.ty + oy) + 0.5, True, conf,
+                       ux=end.ux, uy=end.uy)
 
     def _track(self, image, i: int, p, g) -> WireTip | None:
         if g is not None:
@@ -397,7 +435,7 @@ class WireDetector:
                                                      end.uy, r, end.band_xs, end.band_ys):
             conf *= COVERED_END_CONFIDENCE
         return WireTip(name, scale * (end.tx + ox) + off, scale * (end.ty + oy) + off, True,
-                       conf)
+                       conf, ux=end.ux, uy=end.uy)
 
 
 def _search_box(mask: np.ndarray, start, g, grip_r: float, pad: int) -> tuple[int, int, int, int]:
@@ -455,6 +493,19 @@ def measurements(tips: list[WireTip], min_confidence: float = 0.0,
                   and (strict is None or strict[i]))
         out.append((t.x, t.y) if t.visible and not unsure else (math.nan, math.nan))
     return out
+
+
+def measurement_rows(tips: list[WireTip], min_confidence: float = 0.0,
+                     strict=None) -> list[list[float]]:
+    """The tips as `measurements` gives them, each row extended with the wire's
+    direction at its tip and whether it was seen running under the gripper's jaws:
+    (x, y, ux, uy, at_jaws), NaN where not measured (at_jaws 0 or 1)."""
+    rows = []
+    for (x, y), t in zip(measurements(tips, min_confidence, strict), tips, strict=True):
+        known = t.ux is not None and not t.at_gripper and x == x
+        rows.append([x, y, t.ux if known else math.nan, t.uy if known else math.nan,
+                     1.0 if t.at_gripper else 0.0])
+    return rows
 
 
 def _lut3(luts: list[np.ndarray]) -> np.ndarray:
