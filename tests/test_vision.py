@@ -301,6 +301,16 @@ def test_a_carried_wire_starts_where_it_was_last_seen_and_keeps_its_offset_in_th
     assert pos[0][1] == pytest.approx(297.0, abs=1.0)
 
 
+def test_a_sighting_in_the_jaws_does_not_move_a_wire_not_yet_carried():
+    """Shut on a wire before it is carried (the valve's last milliseconds): seeing it
+    run under the jaws does not put its tip at the jaws' centre."""
+    est = TipEstimator(1, 1 / 60)
+    est.update(0.0, [[406.0, 297.0]])
+    est.update(0.017, [[400.0, 300.0]], None, [True])
+    pos, _ = est.predict(0.02)
+    assert pos[0] == pytest.approx([406.0, 297.0], abs=0.5)
+
+
 def test_one_misread_frame_does_not_move_a_carried_wire_but_a_slip_does():
     est = TipEstimator(1, 1 / 60)
     est.set_carrier(0)

@@ -187,10 +187,14 @@ class ControlProcess:
             self.loop.sup.hold_here(self._q())
             self.t = 0.0
             self.next_frame_t = 0.0
+            # the controller starts over before the world is shown: the first frame of
+            # the new cable must not carry the last one's seated wires
+            self.loop.begin_cable(self.t)
             self._publish_world(force=True)
             self._wait_vision_on_cable()
+        else:
+            self.loop.begin_cable(self.t)
         book.t_start = self.t
-        self.loop.begin_cable(self.t)
 
     def _announce_cable(self) -> None:
         """The next cable's id and seed in the world block, its frame -1: not a view of

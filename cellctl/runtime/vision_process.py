@@ -144,7 +144,7 @@ class VisionProcess:
         est = self.est
         while self.pending and self.pending[0][0] <= now_t + 1e-9:
             _due, t_cap, tips, _g, carrier = self.pending.popleft()
-            est.set_carrier(None if carrier < 0 else carrier)
+            est.set_carrier(None if carrier < 0 else carrier, t_cap)
             est.update(t_cap, [r[:2] for r in tips], [r[2:4] for r in tips],
                        [r[4] > 0.5 for r in tips])
             self.frames += 1
@@ -217,7 +217,7 @@ class VisionProcess:
         gv = self._wv("gripper_vel")
         self.est.record_gripper(t_cap, gx, gy, float(gv[0]), float(gv[1]))
         carrier = int(self._wv("carrier")[0])
-        self.est.set_carrier(None if carrier < 0 else carrier)
+        self.est.set_carrier(None if carrier < 0 else carrier, t_cap)
         self.est.update(t_cap, [r[:2] for r in rows], [r[2:4] for r in rows],
                         [r[4] > 0.5 for r in rows])
         self.frames += 1

@@ -70,15 +70,19 @@ class TipEstimator:
         self._gk = 0
         self._g_now = (0.0, 0.0, 0.0, 0.0, 0.0)
 
-    def set_carrier(self, wire: int | None) -> None:
-        """The wire the gripper holds now (None: none)."""
+    def set_carrier(self, wire: int | None, t: float | None = None) -> None:
+        """The wire the gripper holds from time t on (None: none; t None: now). Its
+        offset starts from its last sighting against where the gripper was at t — at
+        rest on it, just taken up (not where it is by the time a late frame says so)."""
         if wire != self.carrier:
             self.carrier = wire
             self._offset_ok = False
-            if wire is not None and math.isfinite(self.pos[wire][0]) and self._gk:
-                _t, gx, gy, _xd, _yd = self._g_now
-                self.offset[0] = self.pos[wire][0] - gx
-                self.offset[1] = self.pos[wire][1] - gy
+            g = None if t is None else self._gripper_at(t)
+            if g is None and self._gk:
+                g = self._g_now[1:3]
+            if wire is not None and math.isfinite(self.pos[wire][0]) and g is not None:
+                self.offset[0] = self.pos[wire][0] - g[0]
+                self.offset[1] = self.pos[wire][1] - g[1]
                 self._offset_ok = True
             if wire is not None:
                 self._jump[wire] = None
@@ -112,12 +116,14 @@ class TipEstimator:
         for i, (zx, zy) in enumerate(tips):
             if not (math.isfinite(zx) and math.isfinite(zy)):
                 continue
+            jaws = bool(at_jaws is not None and at_jaws[i])
             if i == self.carrier:
                 g = self._gripper_at(t_capture)
                 if g is not None:
-                    self._update_carried(i, t_capture, zx, zy, g,
-                                         bool(at_jaws is not None and at_jaws[i]))
+                    self._update_carried(i, t_capture, zx, zy, g, jaws)
                     continue
+            if jaws:
+                continue    # in jaws not (yet) carrying it: where its tip is, unknown
             p, v = self.pos[i], self.vel[i]
             dt = t_capture - self.t_meas[i]
             if not math.isfinite(p[0]) or dt <= 0 or dt > self.stale_s:
