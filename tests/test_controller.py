@@ -176,3 +176,27 @@ def test_a_wire_pointing_away_or_without_a_direction_is_grasped_at_its_tip(cfg):
     c0 = _behind(cfg, 0.0)
     out = c0.step(0.0, home_q(c0), np.zeros(3), wires, False, None, np.tile([1.0, 0.0], (4, 1)))
     assert np.allclose(out.x_o, wires[0])
+
+
+def test_a_seated_wire_seen_short_of_its_groove_is_taken_again(cfg):
+    """grip.seat_check_px: a wire in its groove region (a_i = 0 there) but seen more
+    than seat_check_px from the groove for escape_window_s did not go in: ESCAPED,
+    and eq. (8) takes it again. With the check off, eq. (7) alone keeps it seated."""
+    def run(check_px):
+        grip = cfg.controller.grip.model_copy(update={"seat_check_px": check_px})
+        c = TwoLevelController.from_config(cfg.model_copy(update={
+            "controller": cfg.controller.model_copy(update={"grip": grip})}))
+        q = home_q(c)
+        wires = c.grooves_px.copy()                  # all first seen in their grooves
+        events = []
+        for k in range(200):
+            if k == 20:
+                wires[1] = c.grooves_px[1] + [0.0, 18.0]    # 0.9 mm short, a_i still 0
+            out = c.step(k * 0.001, q, np.zeros(3), wires, False)
+            if out.event is not None:
+                events.append(out.event)
+        return events, c
+    events, c = run(12.0)
+    assert (Decision.ESCAPED, 1) in events and not c.seated[1]
+    events, c = run(0.0)
+    assert (Decision.ESCAPED, 1) not in events and c.seated[1]

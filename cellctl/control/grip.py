@@ -17,6 +17,8 @@ Everything else — which wire is the target, where the gripper goes — is eq. 
 
 from __future__ import annotations
 
+import math
+
 from cellctl.config import GripperLogicConfig
 from cellctl.control.composite import CompositeState
 from cellctl.control.phases import Decision, Phase
@@ -28,6 +30,7 @@ class GripSequencer:
         self.cfg = cfg
         self.close_r2 = cfg.close_radius_px ** 2
         self.seat_r2 = cfg.seat_tol_px ** 2
+        self.check_r2 = cfg.seat_check_px ** 2 if cfg.seat_check_px > 0 else math.inf
         self.occl_r2 = cfg.occlusion_radius_px ** 2
         self.grip_ok = [False] * n_wires
         self.hold = [False] * n_wires
@@ -87,9 +90,11 @@ class GripSequencer:
         return t - self.realign_since >= self.cfg.escape_window_s
 
     def _escapes(self, t: float, st: CompositeState, x: float, y: float,
-                 grooves: list) -> int | None:
-        """The highest-priority seated wire whose a_j has stayed above ½ long enough —
-        not counting wires whose groove the gripper is working next to (occluded)."""
+                 wires: list, grooves: list) -> int | None:
+        """The highest-priority seated wire whose a_j has stayed above ½ long enough,
+        or whose tip has stayed farther than `seat_check_px` from its groove (released
+        short of it: the groove did not take it) — not counting wires whose groove the
+        gripper is working next to (occluded)."""
         found = None
         win = self.cfg.escape_window_s
         occ2 = self.occl_r2
@@ -100,7 +105,9 @@ class GripSequencer:
             if (gx - x) * (gx - x) + (gy - y) * (gy - y) < occ2:
                 self.escape_since[j] = None
                 continue
-            if st.raw_a[j] > 0.5:
+            wx, wy = wires[j]
+            off2 = (wx - gx) * (wx - gx) + (wy - gy) * (wy - gy)
+            if st.raw_a[j] > 0.5 or off2 > self.check_r2:
                 since = self.escape_since[j]
                 if since is None:
                     self.escape_since[j] = t
@@ -132,7 +139,7 @@ class GripSequencer:
         escaped = None
         if self._esc_tick >= 4 or self.phase is Phase.MANIPULATE:
             self._esc_tick = 0
-            escaped = self._escapes(t, st, x, y, grooves)
+            escaped = self._escapes(t, st, x, y, wires, grooves)
         event = (Decision.ESCAPED, escaped) if escaped is not None else None
         at_rest = speed <= self.cfg.rest_speed_px_s
         ph = self.phase
