@@ -55,7 +55,8 @@ class RunResult:
 def run(cfg: CellConfig, scenario: str, recipe_name: str | None = None, seed: int = 0,
         vision: str = "truth", realtime: bool = False, trace: bool = False) -> RunResult:
     """One cable on the simulated cell, through the same ControlLoop as the service,
-    ticked on the simulated clock."""
+    ticked on the simulated clock: the cell and its camera → the ticks until home with
+    every wire seated, a fault or `sim.max_time_s` → the summary."""
     if vision not in ("truth", "pipeline"):
         raise ValueError(f"--vision must be truth or pipeline, not {vision!r}")
     recipe = cfg.load_recipe(recipe_name)
@@ -73,7 +74,22 @@ def run(cfg: CellConfig, scenario: str, recipe_name: str | None = None, seed: in
     feed = CameraFeed(world, cam.fps, cam.latency_s, cfg.sim.camera_latency_jitter_s,
                       cfg.sim.camera_noise_px, rng, sc.camera_faults, measure)
     tr = Trace()
+    wires = FeedWires(feed, est, _tracer(tr, ctrl, world) if trace else None)
+    loop = build_sim_loop(cfg, ctrl, cell, wires)
+    tally = _tick_cable(loop, ctrl, world, cfg.sim.max_time_s, realtime)
+    summary = {
+        "scenario": scenario, "seed": seed, "recipe": recipe.name,
+        **_outcome(world, recipe, tally),
+        "vision": vision, "disturbance": sc.description, "fault": tally.fault,
+        "frames_dropped": feed.dropped,
+        "seat_error": seat_errors(world, ctrl.grooves_px, recipe.colors, sc.layout.z_m),
+        "releases": releases(world, recipe.colors, tally.placed),
+    }
+    return RunResult(summary, tr, ctrl.grooves_px, recipe.colors, loop.fault)
 
+
+def _tracer(tr: Trace, ctrl: TwoLevelController, world):
+    """The FeedWires callback that samples the trace at each delivered frame."""
     def on_frame(t_cap: float, truth) -> None:
         out = ctrl.out
         tr.t.append(t_cap)
@@ -82,58 +98,72 @@ def run(cfg: CellConfig, scenario: str, recipe_name: str | None = None, seed: in
         tr.x_o.append(out.x_o)
         tr.phase.append(out.phase.value)
         tr.tau.append(out.tau)
+    return on_frame
 
-    wires = FeedWires(feed, est, on_frame if trace else None)
-    loop = build_sim_loop(cfg, ctrl, cell, wires)
-    n = len(recipe.wires)
-    max_tau = [0.0, 0.0, 0.0]
-    ctrl_events: list[tuple[float, str, int | None]] = []
-    t_home = None
-    t_end = cfg.sim.max_time_s
+
+@dataclass
+class _Tally:
+    """What the ticks of one cable leave for its summary."""
+
+    t: float = 0.0
+    wall_s: float = 0.0
+    t_home: float | None = None
+    fault: str | None = None
+    max_tau: list = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    ctrl_events: list = field(default_factory=list)   # (t, kind, wire | None)
+    placed: list = field(default_factory=list)   # per world release: placing (or letting go)
+
+
+def _tick_cable(loop: ControlLoop, ctrl: TwoLevelController, world, t_end: float,
+                realtime: bool) -> _Tally:
+    """Tick until home with every wire seated, a fault, or t_end (a `timeout`)."""
+    k = _Tally()
     wall0 = time.perf_counter()
-    t = 0.0
     done = False
-    fault = None
-    loop.begin_cable(t)
-    placed: list[bool] = []     # per world release: the controller placing it (or letting go)
-    while t < t_end and not done:
-        decision = loop.tick(t)
-        if len(world.releases) > len(placed):
-            placed += [ctrl.seq.phase is Phase.RELEASE] * (len(world.releases) - len(placed))
-        tau = loop.tau_nm
-        for j in range(3):
-            a = abs(tau[j])
-            if a > max_tau[j]:
-                max_tau[j] = a
+    loop.begin_cable(k.t)
+    while k.t < t_end and not done:
+        decision = loop.tick(k.t)
+        if len(world.releases) > len(k.placed):
+            k.placed += [ctrl.seq.phase is Phase.RELEASE] * (len(world.releases)
+                                                               - len(k.placed))
+        for j, a in enumerate(loop.tau_nm):
+            k.max_tau[j] = max(k.max_tau[j], abs(a))
         if decision is not None:
             kind = decision[0]
             if kind is Decision.HOME:
-                ctrl_events.append((round(t, 4), "home", None))
+                k.ctrl_events.append((round(k.t, 4), "home", None))
                 if all(world.seated()):
-                    t_home = t
+                    k.t_home = k.t
                     done = True
             elif kind is Decision.FAULT:
-                ctrl_events.append((round(t, 4), "fault", None))
+                k.ctrl_events.append((round(k.t, 4), "fault", None))
                 done = True
         new_fault = loop.pop_fault()
-        if new_fault is not None and fault is None:
-            fault = new_fault.label
+        if new_fault is not None and k.fault is None:
+            k.fault = new_fault.label
             done = True
-        t = world.t
+        k.t = world.t
         if realtime:
-            lag = t - (time.perf_counter() - wall0)
+            lag = k.t - (time.perf_counter() - wall0)
             if lag > 0.005:
                 time.sleep(lag)
-    wall = time.perf_counter() - wall0
-    seated = world.seated()
+    k.wall_s = time.perf_counter() - wall0
     if not done:
-        fault = "timeout"
-        ctrl_events.append((round(t, 4), "fault", None))
-    if fault is not None and not any(k == "fault" for _, k, _ in ctrl_events):
-        ctrl_events.append((round(t, 4), "fault", None))
-    events = [{"t": e.t, "kind": e.kind, "wire": recipe.colors[e.wire]} for e in world.events]
-    events += [{"t": te, "kind": k, "wire": None if w is None else recipe.colors[w]}
-               for te, k, w in ctrl_events]
+        k.fault = "timeout"
+        k.ctrl_events.append((round(k.t, 4), "fault", None))
+    if k.fault is not None and not any(e[1] == "fault" for e in k.ctrl_events):
+        k.ctrl_events.append((round(k.t, 4), "fault", None))
+    return k
+
+
+def _outcome(world, recipe, k: _Tally) -> dict:
+    """docs/design.md 3.2's fields of the summary: success, the order the wires ended
+    seated in, the world's and the controller's events in time order, the counts."""
+    colors = recipe.colors
+    seated = world.seated()
+    events = [{"t": e.t, "kind": e.kind, "wire": colors[e.wire]} for e in world.events]
+    events += [{"t": te, "kind": kd, "wire": None if w is None else colors[w]}
+               for te, kd, w in k.ctrl_events]
     events.sort(key=lambda e: e["t"])
     order = [e["wire"] for e in events if e["kind"] == "seated"]
     final_order = []
@@ -141,22 +171,16 @@ def run(cfg: CellConfig, scenario: str, recipe_name: str | None = None, seed: in
         if w not in final_order:
             final_order.insert(0, w)
     grasps = sum(1 for e in events if e["kind"] == "grasped")
-    success = bool(all(seated) and t_home is not None)
-    summary = {
-        "scenario": scenario, "seed": seed, "recipe": recipe.name, "success": success,
-        "aligned_order": [w for w in final_order if seated[recipe.colors.index(w)]],
+    return {
+        "success": bool(all(seated) and k.t_home is not None),
+        "aligned_order": [w for w in final_order if seated[colors.index(w)]],
         "events": events,
-        "cycle_time_s": round(t_home, 3) if t_home is not None else None,
-        "regrasps": max(0, grasps - n),
+        "cycle_time_s": round(k.t_home, 3) if k.t_home is not None else None,
+        "regrasps": max(0, grasps - len(recipe.wires)),
         "realigns": sum(1 for e in events if e["kind"] == "escaped"),
-        "max_abs_torque_nm": [round(float(v), 3) for v in max_tau],
-        "sim_time_s": round(t, 3), "wall_time_s": round(wall, 3),
-        "vision": vision, "disturbance": sc.description, "fault": fault,
-        "frames_dropped": feed.dropped,
-        "seat_error": seat_errors(world, ctrl.grooves_px, recipe.colors, sc.layout.z_m),
-        "releases": releases(world, recipe.colors, placed),
+        "max_abs_torque_nm": [round(float(v), 3) for v in k.max_tau],
+        "sim_time_s": round(k.t, 3), "wall_time_s": round(k.wall_s, 3),
     }
-    return RunResult(summary, tr, ctrl.grooves_px, recipe.colors, loop.fault)
 
 
 def seat_errors(world, grooves_px, colors: list[str], plane_z_m: float) -> list[dict]:

@@ -1,13 +1,13 @@
 """Solenoid gripper: a valve with closing/opening times and a friction clamp.
 
 The jaws take `close_time_s` to shut after the valve is commanded. At that instant
-the wire lying between the jaws (its centre line within `capture_radius_m` of the
-tool point) is caught where it lies — at its tip, or some way behind it — unless the
-gripper is moving faster than `capture_speed_m_s`, when the jaws miss. A caught wire
-is held at that point by a stiff constraint (sim_backend.world) whose force may not
-exceed friction × clamp force (3.7 N in the paper): pull harder and the wire slips
-out. Held behind its tip, the wire's free end beyond the jaws swings on its own
-bending stiffness, as a real one does.
+a wire's tip within `capture_radius_m` of the tool point is caught by its tip; else
+a wire whose centre line runs that near is caught where it runs — unless the gripper
+is moving faster than `capture_speed_m_s`, when the jaws miss. A caught wire is held
+there by constraints (sim_backend.world) whose force may not exceed friction × clamp
+force (3.7 N in the paper): pull harder and the wire slips out. Held behind its tip,
+the wire's free end beyond the jaws swings on its own bending stiffness, as a real
+one does.
 """
 
 from __future__ import annotations
@@ -61,9 +61,9 @@ class SolenoidGripper:
         return None
 
     def try_capture(self, tool_xy, tool_speed: float, wires_points) -> Catch | None:
-        """Where the shut jaws caught a wire, if they did not miss: the wire whose
-        centre line passes nearest the tool point, within the capture radius.
-        `wires_points`: per wire, its centre line from root to tip, (K+1, 2) m."""
+        """Where the shut jaws caught a wire, if they did not miss: the tip nearest
+        the tool point within the capture radius, else the nearest centre line within
+        it. `wires_points`: per wire, its centre line from root to tip, (K+1, 2) m."""
         if tool_speed > self.cfg.capture_speed_m_s:
             return None
         r = self.cfg.capture_radius_m

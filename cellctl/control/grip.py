@@ -185,8 +185,8 @@ class GripSequencer:
         return event
 
     def _manipulating(self, t: float, x: float, y: float, target: int | None, wires: list,
-                      grooves: list,
-                      st: CompositeState, at_rest: bool, event: tuple | None) -> tuple | None:
+                      grooves: list, st: CompositeState, at_rest: bool, event: tuple | None
+                      ) -> tuple | None:
         """MANIPULATE: the held wire is carried to its groove; lost, outranked or there."""
         cfg, i = self.cfg, self.held
         if self._outranked(t, target):
