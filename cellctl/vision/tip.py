@@ -116,58 +116,83 @@ def _crossing(profile: np.ndarray, s: np.ndarray, c_in: np.ndarray,
     return float(s[j - 1] + t * (s[j] - s[j - 1])), contrast, f
 
 
-def _edge_from(f: np.ndarray, q: np.ndarray) -> float | None:
-    """Where f (0 outside the wire, 1 on its insulation) steps up first, scanning from
-    f's first sample on: its steepest rise around the first half-way crossing (a soft
-    shadow beside the wire ramps slowly and does not move it); None if f never
-    reaches one half."""
-    k = np.nonzero(f >= 0.5)[0]
-    if len(k) == 0 or k[0] == 0:
-        return None
-    j = int(k[0])
-    lo, hi = max(1, j - 3), min(len(f) - 1, j + 3)
-    rise = f[lo:hi + 1] - f[lo - 1:hi]          # rise[m] = f[lo+m] − f[lo+m−1]
-    m = int(np.argmax(rise))
+def _edges_from(f: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Where each row of f (0 outside the wire, 1 on its insulation) steps up first,
+    scanning from its first sample on, at q (positions, one row per row of f): its
+    steepest rise around the first half-way crossing (a soft shadow beside the wire
+    ramps slowly and does not move it); NaN where a row never reaches one half."""
+    n_rows, n = f.shape
+    rows = np.arange(n_rows)
+    above = f >= 0.5
+    j = np.argmax(above, axis=1)
+    ok = above[rows, j] & (j > 0)
+    lo = np.maximum(1, j - 3)
+    last = np.minimum(n - 1, j + 3) - lo          # the rises around the crossing: 0..last
+    k = lo[:, None] + np.arange(7)
+    kc = np.minimum(k, n - 1)
+    rise = np.where(np.arange(7) <= last[:, None], f[rows[:, None], kc] - f[rows[:, None], kc - 1],
+                    -np.inf).astype(f.dtype)
+    m = np.argmax(rise, axis=1)
     # the step lies between samples lo+m−1 and lo+m; a parabola through the rises
     # around it puts it to a fraction of a sample
-    frac = 0.0
-    if 0 < m < len(rise) - 1:
-        a_, b_, c_ = rise[m - 1], rise[m], rise[m + 1]
+    inner = (m > 0) & (m < last)
+    a_ = rise[rows, np.maximum(m - 1, 0)]
+    b_ = rise[rows, m]
+    c_ = rise[rows, np.minimum(m + 1, 6)]
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
         den = a_ - 2 * b_ + c_
-        frac = 0.0 if den == 0 else float(np.clip(0.5 * (a_ - c_) / den, -0.5, 0.5))
+        frac = np.clip(0.5 * (a_ - c_) / den, -0.5, 0.5)
+    frac = np.where(inner & (den != 0), frac, 0.0).astype(np.float64)
     pos = lo + m - 0.5 + frac
-    i0 = int(np.floor(pos))
+    i0 = np.floor(pos).astype(int)
     t = pos - i0
-    return float(q[i0] + t * (q[min(i0 + 1, len(q) - 1)] - q[i0]))
+    q0 = q[rows, np.clip(i0, 0, n - 1)]
+    q1 = q[rows, np.clip(i0 + 1, 0, n - 1)]
+    return np.where(ok, q0 + t * (q1 - q0), np.nan)
 
 
-def _silhouette_edges(image, s_at: float, ux: float, uy: float, q_guess: float, r: float,
-                      c_in: np.ndarray) -> tuple[float | None, float | None]:
-    """The wire's two silhouette edges across it at s_at along u (None where a side
-    has no contrast): each where the colour, coming in from what lies beside the wire,
-    steps towards the insulation's. The first thing met coming in is the tube's edge,
-    so a stripe or shading inside it (which may leave one side out of the colour's
-    band) does not move the result."""
+def _silhouette_edges(image, s_at: list[float], ux: float, uy: float, q_guess: float,
+                      r: float, c_in: np.ndarray) -> list[tuple[float | None, float | None]]:
+    """The wire's two silhouette edges across it at each of s_at along u (None where a
+    side has no contrast): each where the colour, coming in from what lies beside the
+    wire, steps towards the insulation's. The first thing met coming in is the tube's
+    edge, so a stripe or shading inside it (which may leave one side out of the
+    colour's band) does not move the result. All sections in one image lookup."""
     q = q_guess + np.arange(-2.2 * r, 2.2 * r + 0.01, 0.25)
-    px, py = s_at * ux - q * uy, s_at * uy + q * ux
-    c = _sample(image, px, py)
-    found: list[tuple[float | None, float | None]] = []   # (strict, weak) per side
-    for side, sign in ((slice(None), -1.0), (slice(None, None, -1), 1.0)):
-        cs, qs = c[side], q[side]
-        bg = _median(cs[sign * (qs - q_guess) >= 1.7 * r], axis=0)   # this side's own
-        d = c_in - bg
-        n2 = float(d @ d)
-        e = None if n2 < MIN_CONTRAST ** 2 else _edge_from((cs - bg) @ d / n2, qs)
-        e = e if e is None or abs(e - q_guess) <= 1.8 * r else None
-        found.append((e if n2 >= EDGE_CONTRAST ** 2 else None, e))
-    (low, low_weak), (high, high_weak) = found
-    # A side against something nearly as dark as the wire (black on the fixture) has a
-    # weak edge: taken only where it makes the wire's width with the other side's.
-    if low is None and high is not None and _plausible(low_weak, high, r, tight=True):
-        low = low_weak
-    if high is None and low is not None and _plausible(low, high_weak, r, tight=True):
-        high = high_weak
-    return low, high
+    n_s, n_q = len(s_at), len(q)
+    s = np.asarray(s_at, float)[:, None]
+    c = _sample(image, (s * ux - q * uy).ravel(), (s * uy + q * ux).ravel())
+    c = c.reshape(n_s, n_q, 3)
+    # each side seen coming in from beside the wire: the low side as sampled, the high
+    # side reversed (rows 0..S-1 and S..2S-1); its background is its own outer part
+    cs = np.concatenate([c, c[:, ::-1]])
+    qs = np.concatenate([np.broadcast_to(q, (n_s, n_q)), np.broadcast_to(q[::-1], (n_s, n_q))])
+    bg = np.concatenate([_median(c[:, q <= q_guess - 1.7 * r].swapaxes(0, 1), axis=0),
+                         _median(c[:, q >= q_guess + 1.7 * r].swapaxes(0, 1), axis=0)])
+    d = c_in - bg
+    n2 = (d * d).sum(axis=1)
+    f = np.matmul(cs - bg[:, None, :], d[:, :, None])[:, :, 0] / np.maximum(n2, 1e-12)[:, None]
+    e = _edges_from(f, qs)
+    e[(n2 < MIN_CONTRAST ** 2) | ~(np.abs(e - q_guess) <= 1.8 * r)] = np.nan
+    strong = n2 >= EDGE_CONTRAST ** 2
+    result = []
+    for k in range(n_s):
+        low_weak, high_weak = _or_none(e[k]), _or_none(e[n_s + k])
+        low = low_weak if strong[k] else None
+        high = high_weak if strong[n_s + k] else None
+        # A side against something nearly as dark as the wire (black on the fixture)
+        # has a weak edge: taken only where it makes the wire's width with the other
+        # side's.
+        if low is None and high is not None and _plausible(low_weak, high, r, tight=True):
+            low = low_weak
+        if high is None and low is not None and _plausible(low, high_weak, r, tight=True):
+            high = high_weak
+        result.append((low, high))
+    return result
+
+
+def _or_none(v) -> float | None:
+    return None if v != v else float(v)
 
 
 def _plausible(low, high, r, tight: bool = False) -> bool:
@@ -198,8 +223,9 @@ def _silhouette_axis(image, ux, uy, q0, s_end, r, c_in):
     frame (the mask's if not seen), and how sure it is: 1 with both edges seen at the
     section nearest the end, less with one (its half-width measured at another
     section, or else the nominal radius), less still from the mask alone."""
-    sections = [(s_end - k * r, _silhouette_edges(image, s_end - k * r, ux, uy, q0, r, c_in))
-                for k in SECTIONS_R]
+    s_at = [s_end - k * r for k in SECTIONS_R]
+    sections = list(zip(s_at, _silhouette_edges(image, s_at, ux, uy, q0, r, c_in),
+                        strict=True))
     widths = [hi - lo for _s, (lo, hi) in sections if _plausible(lo, hi, r)]
     half = 0.5 * float(np.median(widths)) if widths else r + 0.25
     near = sections[0][1]
@@ -235,7 +261,8 @@ def _insulation_between(image, f: np.ndarray, s: np.ndarray, s_from: float, s_to
     it, whatever its colour: tinned copper on white looks white when it saturates),
     or, where the silhouette shows no edges, the colour on the way (f: 0 on the
     insulation's colour, 1 on what lies beyond) stays the insulation's."""
-    low, high = _silhouette_edges(image, 0.5 * (s_from + s_to), ux, uy, q0, r, c_in)
+    ((low, high),) = _silhouette_edges(image, [0.5 * (s_from + s_to)], ux, uy, q0, r,
+                                       c_in)
     if low is not None and high is not None:
         return high - low >= 1.5 * r
     span = (s >= s_from) & (s <= s_to - 0.3 * r)
