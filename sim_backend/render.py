@@ -11,8 +11,15 @@ noise, the Bayer mosaic.
 Deterministic for a seed. Ground truth (tips, their visibility, the tool point)
 rides beside every frame.
 
-Speed: the static scene is rendered once; per frame only the box around the wires
-and the gripper is redrawn and mosaicked into a copy of the static raw frame.
+Speed: render only what changed. The static scene is rendered once. The first frame
+draws the box around the wires and the gripper over it; each later frame redraws only
+the box around what moved since the frame before — the points of a wire's centre line
+that moved (by 1/16 px, OpenCV's drawing resolution), the gripper if it moved or its
+jaws changed — with its shadows, the anti-aliasing and the optical blur's reach, into
+the noise-free raw frame kept from the last frame; then that frame's sensor noise is
+added. Inside a box every wire and the gripper are drawn again (clipped to it), in
+their order, so what covers what is as in a whole redraw; in the closed loop one
+wire moves at a time, and the box is about a fifth of the whole scene's (median).
 """
 
 from __future__ import annotations
@@ -76,6 +83,36 @@ class FrameTruth:
     tool_px: np.ndarray        # (2,)
 
 
+SHADOW_SIGMA_PX = 3.0     # the soft shadows' blur
+
+
+@dataclass(frozen=True)
+class _Drawn:
+    """What the kept frame shows, at OpenCV's drawing resolution (1/16 px): each wire's
+    centre line, the tool point, and whether the jaws were shut. It changes only with
+    a redraw, so a wire creeping by less than 1/32 px a frame is redrawn once its
+    creep adds up. (What is derived from the centre line — the stripe, the rim's
+    trimmed end — can round to another 1/16 px step without the centre line doing
+    so: a kept edge pixel may then differ from a whole redraw by a few DN, under the
+    sensor's noise.)"""
+
+    wires: list
+    tool: np.ndarray
+    closed: bool
+
+
+def _reaches(line: np.ndarray, margin: float, box) -> bool:
+    """Whether anything drawn within `margin` px of the polyline may fall in the box
+    (c0, r0, c1, r1): its points' bounds grown by the margin overlap the box."""
+    c0, r0, c1, r1 = box
+    lo, hi = line.min(axis=0) - margin, line.max(axis=0) + margin
+    return bool(lo[0] < c1 and hi[0] > c0 and lo[1] < r1 and hi[1] > r0)
+
+
+def _fixed16(px: np.ndarray) -> np.ndarray:
+    return np.round(np.asarray(px, float) * 16).astype(np.int64)
+
+
 _NOISE_BANKS: dict[tuple, list] = {}
 
 
@@ -123,6 +160,8 @@ class CameraRenderer:
         self.colors = [self.style.insulation_bgr(i, (w.display_rgb or (128, 128, 128))[::-1])
                        for i, w in enumerate(recipe.wires)]
         self.frame_id = 0
+        # the box the last frame redrew (c0, r0, c1, r1 px), None: nothing had moved
+        self.last_box: tuple[int, int, int, int] | None = None
         self.set_lighting(lighting or Lighting())
 
     # ---- the static scene ------------------------------------------------------
@@ -135,6 +174,12 @@ class CameraRenderer:
             raw = mosaic(raw, self.pattern)
         self._static_raw = raw
         self._noise = _noise_bank(raw.shape, max(0.0, lighting.noise_dn))
+        self.redraw_all()
+
+    def redraw_all(self) -> None:
+        """Forget what the last frame showed: the next one is drawn whole."""
+        self._clean_raw = self._static_raw.copy()     # the last frame, before noise
+        self._drawn: _Drawn | None = None   # what it showed
 
     def _proj(self, xy) -> np.ndarray:
         """World plane points → the raw image's pixels (through the lens)."""
@@ -215,37 +260,17 @@ class CameraRenderer:
         tool_true = world.tool_px()
         tool = self._through_lens(tool_true[None, :])[0]
         r_grip = self.GRIPPER_RADIUS_M * self.px_per_m
-        reach_px = [self.style.copper(i) * self.px_per_m for i in range(n)]
-        ends = [w[-1] + (r + 2) * end_direction(w) for w, r in zip(wires_px, reach_px, strict=True)]
-        shadow_pad = self.SHADOW_OFFSET_PX[1] if self.style.shadow else np.zeros(2)
-        pts = np.vstack(wires_px + ends + [tool[None, :] - r_grip,
-                                           tool[None, :] + r_grip + shadow_pad])
-        pad = self.wire_px + 8 + (12 if self.style.shadow else 0)
-        c0 = int(max(0, math.floor(pts[:, 0].min()) - pad)) & ~1
-        r0 = int(max(0, math.floor(pts[:, 1].min()) - pad)) & ~1
-        c1 = int(min(self.w, math.ceil(pts[:, 0].max()) + pad))
-        r1 = int(min(self.h, math.ceil(pts[:, 1].max()) + pad))
-        roi = self._static_bgr[r0:r1, c0:c1].copy()
-        off = np.array([c0, r0], float)
-        if self.style.shadow:
-            self._shade(roi, [w - off + self.SHADOW_OFFSET_PX[0] for w in wires_px], None)
-        for i in range(n):
-            cut, angle = self.style.cut(i)
-            draw_tube(roi, wires_px[i] - off, self.wire_px, self.colors[i], cut, angle,
-                      self.style.highlight, reach_px[i], self.style.copper_bgr)
-        if self.style.shadow:
-            self._shade(roi, [], tool - off + self.SHADOW_OFFSET_PX[1], r_grip)
-        self._draw_gripper(roi, tool - off, r_grip, world.gripper_closed)
-        roi = self._expose(roi)
-        out = self._static_raw.copy()
-        if self.pattern.startswith("Bayer"):
-            mosaic(roi, self.pattern, out[r0:r1, c0:c1], origin=(r0, c0))
-        else:
-            out[r0:r1, c0:c1] = roi
+        drawn = _Drawn([_fixed16(w) for w in wires_px], _fixed16(tool), world.gripper_closed)
+        box = self.last_box = self._dirty_box(wires_px, tool, r_grip, drawn)
+        if box is not None:
+            self._redraw(box, wires_px, tool, r_grip, world.gripper_closed)
+            self._drawn = drawn
         if self._noise:
             plus, minus = self._noise[int(self.rng.integers(0, len(self._noise)))]
-            cv2.add(out, plus, dst=out)
+            out = cv2.add(self._clean_raw, plus)
             cv2.subtract(out, minus, dst=out)
+        else:
+            out = self._clean_raw.copy()
         tips = np.array([w[-1] for w in pinhole])
         visible = np.linalg.norm(tips - tool_true, axis=1) > r_grip
         # wires are drawn in order, so a later one covers an earlier one's end
@@ -254,6 +279,81 @@ class CameraRenderer:
                                 for j in range(i + 1, n)) for i in range(n)])
         return Frame(out, t, self.frame_id, self.pattern,
                      truth=FrameTruth(tips, visible, covered, tool_true))
+
+    def _dirty_box(self, wires_px: list, tool: np.ndarray, r_grip: float,
+                   drawn: _Drawn) -> tuple[int, int, int, int] | None:
+        """(c0, r0, c1, r1): the box the frame must redraw, None if nothing moved; the
+        whole scene's on the first frame (or when the wires' shapes changed)."""
+        last = self._drawn
+        pts: list[np.ndarray] = []
+        whole = last is None or len(last.wires) != len(drawn.wires)
+        for i, w in enumerate(wires_px):
+            if whole or last.wires[i].shape != drawn.wires[i].shape:
+                moved = np.arange(len(w))
+                old = None
+            else:
+                moved = np.nonzero(np.any(last.wires[i] != drawn.wires[i], axis=1))[0]
+                old = last.wires[i] / 16.0
+            if len(moved) == 0:
+                continue
+            # a moved point changes the segments on both sides of it (and the stripe's
+            # offset, taken from its neighbours)
+            lo, hi = max(0, moved.min() - 2), min(len(w), moved.max() + 3)
+            pts += [w[lo:hi]] + ([] if old is None else [old[lo:hi]])
+            if hi == len(w):   # its end: the cut face and any bare conductor beyond
+                r = self.style.copper(i) * self.px_per_m
+                pts.append((w[-1] + (r + 2) * end_direction(w))[None, :])
+                if old is not None:
+                    pts.append((old[-1] + (r + 2) * end_direction(old))[None, :])
+        if self.style.shadow and pts:
+            pts += [p + self.SHADOW_OFFSET_PX[0] for p in pts]
+        if whole or not np.array_equal(last.tool, drawn.tool) or last.closed != drawn.closed:
+            shadow_pad = self.SHADOW_OFFSET_PX[1] if self.style.shadow else np.zeros(2)
+            for c in [tool] + ([] if whole else [last.tool / 16.0]):
+                pts += [c[None, :] - r_grip, c[None, :] + r_grip + shadow_pad]
+        if not pts:
+            return None
+        p = np.vstack(pts)
+        pad = self.wire_px + 8 + (12 if self.style.shadow else 0)
+        c0 = int(max(0, math.floor(p[:, 0].min()) - pad)) & ~1
+        r0 = int(max(0, math.floor(p[:, 1].min()) - pad)) & ~1
+        c1 = int(min(self.w, math.ceil(p[:, 0].max()) + pad))
+        r1 = int(min(self.h, math.ceil(p[:, 1].max()) + pad))
+        return (c0, r0, c1, r1) if c1 > c0 and r1 > r0 else None
+
+    def _redraw(self, box, wires_px: list, tool: np.ndarray, r_grip: float,
+                closed: bool) -> None:
+        """Draw the scene over the static one in `box` (and the margin the blur and the
+        soft shadows reach in from) into the noise-free raw frame."""
+        c0, r0, c1, r1 = box
+        m = self._blur_margin()
+        d0, e0 = max(0, c0 - m) & ~1, max(0, r0 - m) & ~1
+        d1, e1 = min(self.w, c1 + m), min(self.h, r1 + m)
+        roi = self._static_bgr[e0:e1, d0:d1].copy()
+        off = np.array([d0, e0], float)
+        n = len(wires_px)
+        if self.style.shadow:
+            self._shade(roi, [w - off + self.SHADOW_OFFSET_PX[0] for w in wires_px], None)
+        for i in range(n):
+            reach = self.style.copper(i) * self.px_per_m
+            if not _reaches(wires_px[i], self.wire_px + reach + 4.0, (d0, e0, d1, e1)):
+                continue      # wholly outside: nothing of it to draw here
+            cut, angle = self.style.cut(i)
+            draw_tube(roi, wires_px[i] - off, self.wire_px, self.colors[i], cut, angle,
+                      self.style.highlight, reach, self.style.copper_bgr)
+        if self.style.shadow:
+            self._shade(roi, [], tool - off + self.SHADOW_OFFSET_PX[1], r_grip)
+        self._draw_gripper(roi, tool - off, r_grip, closed)
+        roi = self._expose(roi)[r0 - e0:r1 - e0, c0 - d0:c1 - d0]
+        if self.pattern.startswith("Bayer"):
+            mosaic(roi, self.pattern, self._clean_raw[r0:r1, c0:c1], origin=(r0, c0))
+        else:
+            self._clean_raw[r0:r1, c0:c1] = roi
+
+    def _blur_margin(self) -> int:
+        """How far (px) a change reaches through the optical blur and the shadows' own."""
+        blur = int(np.ceil(2.5 * self.light.blur_px)) + 1 if self.light.blur_px > 0 else 0
+        return blur + (int(3 * SHADOW_SIGMA_PX) + 1 if self.style.shadow else 0) + 2
 
     def _shade(self, img: np.ndarray, lines: list, disk, r: float = 0.0) -> None:
         """Darken `img` under a soft shadow of the given centre lines (wire-wide) or
@@ -264,7 +364,7 @@ class CameraRenderer:
                           255, round(self.wire_px), cv2.LINE_AA, shift=4)
         if disk is not None:
             cv2.circle(mask, (round(disk[0]), round(disk[1])), round(r), 255, -1, cv2.LINE_AA)
-        mask = cv2.GaussianBlur(mask, (0, 0), 3.0)
+        mask = cv2.GaussianBlur(mask, (0, 0), SHADOW_SIGMA_PX)
         keep = 1.0 - self.style.shadow * mask.astype(np.float32) / 255.0
         img[:] = (img * keep[..., None]).astype(np.uint8)
 

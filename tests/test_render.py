@@ -73,3 +73,46 @@ def test_the_gripper_occludes_what_is_under_it(cfg, scene):
     mujoco.mj_forward(world.model, world.data)
     f = r.render(world, 0.0)
     assert not f.truth.visible[0] and f.truth.visible[1:].all()
+
+
+def test_each_frame_redraws_only_what_moved_and_looks_as_if_drawn_whole(cfg):
+    """Through the first 1.5 s of experiment 1 (the arm reaching for Red, grasping it,
+    carrying it), a renderer that keeps its last frame and redraws only what moved
+    gives the picture a whole redraw gives — to within a few DN on a few edge pixels
+    (a stripe's vertex may round to the next 1/16 px step without its centre line
+    doing so) — and its box is smaller than the whole scene on most frames."""
+    from cellctl.control.controller import TwoLevelController
+    from cellctl.runtime.wires import FeedWires
+    from cellctl.simrun import build_sim_loop
+    from cellctl.vision.estimator import TipEstimator
+    from sim_backend.camera_feed import CameraFeed
+    from sim_backend.cell import SimCell
+
+    recipe = cfg.load_recipe()
+    cell = SimCell(cfg, recipe, "exp1")
+    sc = cell.load(0)
+    ctrl = TwoLevelController.from_config(cfg, recipe)
+    feed = CameraFeed(cell.world, cfg.camera.fps, cfg.camera.latency_s, 0.0, 0.0,
+                      np.random.default_rng(0))
+    loop = build_sim_loop(cfg, ctrl, cell, FeedWires(feed, TipEstimator(4, 1 / 60)))
+    loop.begin_cable(0.0)
+    quiet = Lighting(noise_dn=0.0)
+    kept = CameraRenderer(cfg, recipe, sc.layout, seed=1, lighting=quiet)
+    whole = CameraRenderer(cfg, recipe, sc.layout, seed=1, lighting=quiet)
+    boxes, worst, off_px = [], 0, 0
+    world = cell.world
+    while world.t < 1.5:
+        if round(world.t * 1000) % 17 == 0:
+            a = kept.render(world, world.t).image
+            whole.redraw_all()
+            b = whole.render(world, world.t).image
+            d = np.abs(a.astype(int) - b.astype(int))
+            worst, off_px = max(worst, int(d.max())), max(off_px, int((d > 1).sum()))
+            boxes.append(kept.last_box)
+        loop.tick(world.t)
+    assert world.gripper_closed or any(e.kind == "grasped" for e in world.events)
+    assert worst <= 12 and off_px <= 400, (worst, off_px)
+    whole_area = whole.last_box[2] - whole.last_box[0]
+    smaller = [b is None or (b[2] - b[0]) * (b[3] - b[1]) < 0.5 * whole_area
+               * (whole.last_box[3] - whole.last_box[1]) for b in boxes[1:]]
+    assert sum(smaller) >= 0.6 * len(smaller)

@@ -340,3 +340,88 @@ def test_from_config_is_the_one_construction_site(cfg):
     assert det.lens is not None and det.window == 96 and det.raw
     plain = WireDetector.from_config(cfg, recipe, pixel_format="BGR8", wire_width_px=12.0)
     assert plain.lens is None and not plain.raw and plain.r_bin == 3.0
+
+
+def _spy_measured(monkeypatch) -> list[int]:
+    """The wires whose tracking window the detector works out from its pixels."""
+    measured: list[int] = []
+    real = WireDetector._track_in
+
+    def spy(self, image, i, *args):
+        measured.append(i)
+        return real(self, image, i, *args)
+
+    monkeypatch.setattr(WireDetector, "_track_in", spy)
+    return measured
+
+
+def test_a_window_that_did_not_change_keeps_its_tip_and_one_that_did_is_measured(
+        cfg, monkeypatch):
+    """The same scene again with fresh sensor noise: no window is worked out again,
+    and the tips are those of the frame before. Wire 1's end painted over: its window
+    alone is measured again, and its tip moves. After REUSE_FRAMES frames every window
+    is measured again, changed or not."""
+    from scenes import scene
+
+    from cellctl.vision.reuse import REUSE_FRAMES
+
+    recipe, world, r, f = scene(cfg, 5)
+    det = WireDetector(ColorTable.from_recipe(recipe), "BayerBG8",
+                       sheath_px=cfg.sim.sheath_exit_px)
+    det.detect(f.image)
+    measured = _spy_measured(monkeypatch)
+    pred = f.truth.tips_px + 2.0
+    first = det.detect(f.image, predicted=pred)
+    assert sorted(measured) == [0, 1, 2, 3]
+    measured.clear()
+    again = r.render(world, 1 / 60).image
+    assert not np.array_equal(again, f.image)
+    kept = det.detect(again, predicted=pred)
+    assert measured == []
+    assert [(t.x, t.y, t.confidence) for t in kept] == [(t.x, t.y, t.confidence)
+                                                        for t in first]
+    painted = again.copy()
+    u, v = np.round(f.truth.tips_px[1]).astype(int)
+    painted[v - 14:v + 14, u - 14:u + 14] = 118      # the table's grey, every Bayer cell
+    moved = det.detect(painted, predicted=pred)
+    assert measured == [1]
+    assert math.hypot(moved[1].x - first[1].x, moved[1].y - first[1].y) > 3.0
+    measured.clear()
+    for _ in range(REUSE_FRAMES):
+        det.detect(painted, predicted=pred)
+    assert sorted(measured) == [0, 2, 3]
+
+
+def test_a_wire_not_found_is_searched_for_on_the_whole_frame_every_few_frames(cfg):
+    """Green painted out: the first search does not find it; it is searched for again
+    after LOST_SEARCH_EVERY frames (not at each), and at once after forget() (a new
+    cable). The wires the estimator has no prediction for but the detector saw are
+    tracked where it saw them, with no whole-frame search."""
+    from cellctl.vision.pipeline import LOST_SEARCH_EVERY
+
+    recipe = cfg.load_recipe()
+    layout = build("random", cfg, recipe, 2).layout
+    world = SimWorld(cfg, recipe, layout, seed=2)
+    r = CameraRenderer(cfg, recipe, layout, seed=1)
+    r.colors[2] = r.light.table_bgr
+    f = r.render(world, 0.0)
+    det = WireDetector(ColorTable.from_recipe(recipe), "BayerBG8",
+                       sheath_px=cfg.sim.sheath_exit_px)
+    full = det.detect(f.image)
+    assert det.last_reacquired == [0, 1, 2, 3] and not full[2].visible
+    unknown = np.full((4, 2), np.nan)
+    searched = []
+    for _ in range(LOST_SEARCH_EVERY):
+        tips = det.detect(f.image, predicted=unknown)
+        searched.append(det.last_reacquired)
+        assert not tips[2].visible
+        for a, b in zip(full, tips, strict=True):
+            assert a.visible == b.visible
+            if a.visible:
+                assert math.hypot(a.x - b.x, a.y - b.y) < 1.0
+    assert searched == [[]] * (LOST_SEARCH_EVERY - 1) + [[2]]
+    det.detect(f.image, predicted=unknown)
+    assert det.last_reacquired == []
+    det.forget()
+    det.detect(f.image, predicted=unknown)
+    assert det.last_reacquired == [0, 1, 2, 3]

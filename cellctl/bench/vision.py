@@ -149,8 +149,11 @@ def _scene_kinds(style, i: int) -> list[str]:
 def _tracking_pass(det, est, predicted, image, repeats: int, track_ms: list,
                    latency_ms: list) -> list:
     """`repeats` tracking passes around `predicted`, each timed alone and with the
-    estimator's update (the frame → estimate latency); the last pass's tips."""
+    estimator's update (the frame → estimate latency); the last pass's tips. Each pass
+    starts with nothing kept: the same frame again would reuse every window's tip
+    (cellctl.vision.reuse), which is not what a tracking pass costs."""
     for k in range(repeats):
+        det.forget()
         t0 = time.perf_counter()
         tips = det.detect(image, predicted=predicted)
         t1 = time.perf_counter()

@@ -294,6 +294,7 @@ class VisionProcess:
                     if cid != self.cable_id:
                         self.cable_id = cid
                         self.est.reset()
+                        self.detector.forget()
                         self._publish(-1e9, frame=-1.0)
                 self._device_frame()
                 time.sleep(0.0005)

@@ -15,7 +15,16 @@ Tracking. With predicted tips (the estimator's), only a window around each tip i
 binned and segmented; in it only the piece of mask the predicted tip lies on counts,
 and its end is the pixel farthest from where it enters the window. A wire not found
 there (crossing the window, or running off its edge) is re-acquired on the whole
-binned frame, which also re-locates the sheath.
+binned frame, which also re-locates the sheath. A wire the estimator has no
+prediction for (it saw the wire only unsure, or not lately) is first tracked where
+the detector itself saw it in the last OWN_SIGHTING_FRAMES frames; a wire the
+whole-frame search did not find (under another wire, under the gripper) is searched
+for again every LOST_SEARCH_EVERY frames, not at every frame — sooner when the frame
+is searched anyway for another wire. A whole-frame search costs several tracking
+windows, and in the closed loop most of them were for wires that were not there.
+A window whose raw pixels did not change since the last frame beyond the sensor's
+noise keeps the tip it gave (cellctl.vision.reuse): most windows look at wires lying
+still.
 
 The gripper. Its image position at the frame's exposure is known from the robot;
 a disk around it is masked out. A wire whose far end disappears under that disk is
@@ -28,6 +37,7 @@ not seen is reported not visible, never guessed.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass
@@ -39,11 +49,14 @@ from cellctl.vision.bayer import bin2x2, pattern_name
 from cellctl.vision.colors import ColorTable, background_bgr, normalise_lut
 from cellctl.vision.lens import LensModel
 from cellctl.vision.occlusion import COVERED_END_CONFIDENCE, touches, under_another_wire
+from cellctl.vision.reuse import WindowMemo
 from cellctl.vision.tip import insulation_end
 from cellctl.vision.wire_end import CELL, free_end, lying_wires, wire_evidence
 
 NEAR_GRIPPER_WIDTHS = 2.0       # wire widths beyond the gripper's silhouette
 NEAR_GRIPPER_CONFIDENCE = 0.3
+OWN_SIGHTING_FRAMES = 3         # the detector's own sighting stands in for a prediction
+LOST_SEARCH_EVERY = 4           # frames between whole-frame searches for a wire not found
 
 
 @dataclass
@@ -87,7 +100,19 @@ class WireDetector:
         self._luts = None
         self._table = None
         self.last_reacquired: list[int] = []
+        self._frame_no = 0
+        n = len(colors.wires)
+        self._seen: list[tuple[float, float, int] | None] = [None] * n   # x, y, frame
+        self._missed_at: list[int | None] = [None] * n   # whole-frame search, not found
+        self._memo: list[WindowMemo | None] = [None] * n   # the last tracking window's tip
         self.timing_ms: dict[str, float] = {}
+
+    def forget(self) -> None:
+        """A new cable: forget where the last one's wires were seen, which were not
+        found, and every tracking window's kept tip."""
+        self._seen = [None] * len(self._seen)
+        self._missed_at = [None] * len(self._missed_at)
+        self._memo = [None] * len(self._memo)
 
     # ---- public -------------------------------------------------------------------
 
@@ -128,17 +153,24 @@ class WireDetector:
                 gripper_px = self.lens.distort([gripper_px])[0]
         # the gripper on the binned image (pixel i at full-res 2i + 0.5)
         g = None if gripper_px is None else (np.asarray(gripper_px, float) - 0.5) / 2.0
+        self._frame_no += 1
         tips: list[WireTip | None] = [None] * n
         if predicted is not None and self._table is not None:
-            for i, p in enumerate(np.asarray(predicted, float)):
+            for i, p in enumerate(self._with_own_sightings(predicted)):
                 if np.all(np.isfinite(p)):
                     tips[i] = self._track(image, i, p, g)
         todo = [i for i in range(n) if tips[i] is None]
+        if predicted is not None and not any(self._search_due(i) for i in todo):
+            for i in todo:
+                tips[i] = WireTip(self.colors.wires[i].name, None, None, False, 0.0)
+            todo = []
         t1 = time.perf_counter()
         if todo:
             full = self._reacquire(image, todo, g)
             for i in todo:
                 tips[i] = full[i]
+                self._missed_at[i] = None if full[i].visible and not full[i].at_gripper else (
+                    self._frame_no)
         self.last_reacquired = todo
         tips = [WireTip(t.color, None, None, False, 0.0) if t.at_gripper and i != held else t
                 for i, t in enumerate(tips)]
@@ -146,12 +178,31 @@ class WireDetector:
             self._doubt_near_gripper(tips, gripper_px, held)
         if self.lens is not None:
             self._undistort(tips)
+        for i, t in enumerate(tips):
+            if t.visible and not t.at_gripper:
+                self._seen[i] = (t.x, t.y, self._frame_no)
         t2 = time.perf_counter()
         self.timing_ms = {"track": (t1 - t0) * 1e3, "reacquire": (t2 - t1) * 1e3,
                           "total": (t2 - t0) * 1e3}
         return tips
 
     # ---- internals --------------------------------------------------------------
+    def _with_own_sightings(self, predicted) -> np.ndarray:
+        """The predicted tips, with the detector's own recent sighting (pinhole px) where
+        the estimator has none."""
+        out = np.array(predicted, float, copy=True)
+        for i, seen in enumerate(self._seen):
+            if (seen is not None and not np.all(np.isfinite(out[i]))
+                    and self._frame_no - seen[2] <= OWN_SIGHTING_FRAMES):
+                out[i] = seen[:2]
+        return out
+
+    def _search_due(self, i: int) -> bool:
+        """Whether wire i is due a whole-frame search: found by the last one, or not
+        looked for on the whole frame for LOST_SEARCH_EVERY frames."""
+        missed = self._missed_at[i]
+        return missed is None or self._frame_no - missed >= LOST_SEARCH_EVERY
+
     def _doubt_near_gripper(self, tips: list[WireTip], gripper_px, held: int | None) -> None:
         """Lower the confidence of loose wires' tips near the gripper (raw pixels):
         as the gripper closes in on a tip, its silhouette and shadow eat the wire's
@@ -297,12 +348,53 @@ class WireDetector:
                 name = self.colors.wires[i].name
                 return WireTip(name, 2.0 * g[0] + 0.5, 2.0 * g[1] + 0.5, True, 0.5,
                                at_gripper=True)
+        window = self._window(image, i, p)
+        if window is None:
+            return None
+        c0, r0, c1, r1 = window
+        pixels = image[r0:r1, c0:c1]
+        g_near = self._gripper_near(g, window)
+        memo = self._memo[i]
+        if memo is not None and memo.still_valid(window, pixels, g_near, self._luts,
+                                                 self._frame_no):
+            return memo.kept_tip()
+        tip = self._track_in(image, i, p, g, window)
+        self._memo[i] = None if tip is None else WindowMemo(
+            window, pixels.copy(), g_near, self._luts, self._frame_no, tip)
+        return None if tip is None else dataclasses.replace(tip)
+
+    def _window(self, image, i: int, p) -> tuple[int, int, int, int] | None:
+        """Wire i's tracking window around p (full-res c0, r0, c1, r1, even corner),
+        None off the image. It stays where it was while p stays within two pixels of
+        the tip it gave, so that a still wire's window does not step with the noise."""
+        memo = self._memo[i]
+        if memo is not None and memo.tip.x is not None and not memo.tip.at_gripper and (
+                abs(p[0] - memo.tip.x) <= 2.0 and abs(p[1] - memo.tip.y) <= 2.0):
+            return memo.window
         w = self.window
         h_img, w_img = image.shape[:2]
         c0, r0 = max(0, int(p[0]) - w) & ~1, max(0, int(p[1]) - w) & ~1
         c1, r1 = min(w_img, int(p[0]) + w), min(h_img, int(p[1]) + w)
         if c1 - c0 < 8 or r1 - r0 < 8:
             return None
+        return c0, r0, c1, r1
+
+    def _gripper_near(self, g, window) -> tuple[float, float] | None:
+        """The gripper's binned position if its disk (and the margin its tests use)
+        reaches the window, else None: where it is then does not matter here."""
+        if g is None:
+            return None
+        c0, r0, c1, r1 = window
+        reach = self.grip_r_bin + 2.0 * CELL
+        if (g[0] < c0 / 2 - reach or g[0] > c1 / 2 + reach or g[1] < r0 / 2 - reach
+                or g[1] > r1 / 2 + reach):
+            return None
+        return float(g[0]), float(g[1])
+
+    def _track_in(self, image, i: int, p, g, window) -> WireTip | None:
+        """Wire i's tip in its tracking window, worked out from the pixels."""
+        c0, r0, c1, r1 = window
+        h_img, w_img = image.shape[:2]
         norm = self._normalised(self._binned(image, r0, c0, r1, c1))
         lab = cv2.cvtColor(norm, cv2.COLOR_BGR2Lab)
         lo, hi = self._bounds[i]
