@@ -360,7 +360,7 @@ def test_a_window_that_did_not_change_keeps_its_tip_and_one_that_did_is_measured
     """The same scene again with fresh sensor noise: no window is worked out again,
     and the tips are those of the frame before. Wire 1's end painted over: its window
     alone is measured again, and its tip moves. After REUSE_FRAMES frames every window
-    is measured again, changed or not."""
+    is measured again, changed or not; an unsure tip is measured again at every frame."""
     from scenes import scene
 
     from cellctl.vision.reuse import REUSE_FRAMES
@@ -386,10 +386,17 @@ def test_a_window_that_did_not_change_keeps_its_tip_and_one_that_did_is_measured
     moved = det.detect(painted, predicted=pred)
     assert measured == [1]
     assert math.hypot(moved[1].x - first[1].x, moved[1].y - first[1].y) > 3.0
+    assert moved[1].confidence >= cfg.vision.min_confidence     # sure: kept from now on
     measured.clear()
     for _ in range(REUSE_FRAMES):
         det.detect(painted, predicted=pred)
     assert sorted(measured) == [0, 2, 3]
+    measured.clear()
+    det.keep_confidence = 1.01           # nothing is sure enough to be kept
+    det.forget()
+    for _ in range(3):
+        det.detect(painted, predicted=pred)
+    assert sorted(measured) == [0, 0, 0, 1, 1, 1, 2, 2, 2, 3, 3, 3]
 
 
 def test_a_wire_not_found_is_searched_for_on_the_whole_frame_every_few_frames(cfg):

@@ -15,14 +15,15 @@ Tracking. With predicted tips (the estimator's), only a window around each tip i
 binned and segmented; in it only the piece of mask the predicted tip lies on counts,
 and its end is the pixel farthest from where it enters the window. A wire not found
 there (crossing the window, or running off its edge) is re-acquired on the whole
-binned frame, which also re-locates the sheath. A wire the estimator has no
+binned frame, which also re-locates the sheath (at most every SHEATH_EVERY frames
+while tracking: the cable lies still while its wires are handled). A wire the estimator has no
 prediction for (it saw the wire only unsure, or not lately) is first tracked where
 the detector itself saw it in the last OWN_SIGHTING_FRAMES frames; a wire the
 whole-frame search did not find (under another wire, under the gripper) is searched
 for again every LOST_SEARCH_EVERY frames, not at every frame — sooner when the frame
 is searched anyway for another wire. A whole-frame search costs several tracking
 windows, and in the closed loop most of them were for wires that were not there.
-A window whose raw pixels did not change since the last frame beyond the sensor's
+A window whose raw pixels did not change since its tip was measured beyond the sensor's
 noise keeps the tip it gave (cellctl.vision.reuse): most windows look at wires lying
 still.
 
@@ -57,6 +58,9 @@ NEAR_GRIPPER_WIDTHS = 2.0       # wire widths beyond the gripper's silhouette
 NEAR_GRIPPER_CONFIDENCE = 0.3
 OWN_SIGHTING_FRAMES = 3         # the detector's own sighting stands in for a prediction
 LOST_SEARCH_EVERY = 4           # frames between whole-frame searches for a wire not found
+# frames between two locations of the sheath exit on whole-frame searches: the cable
+# lies still while its wires are handled (a still image, predicted=None, locates it)
+SHEATH_EVERY = 30
 
 
 @dataclass
@@ -83,8 +87,12 @@ class WireDetector:
     def __init__(self, colors: ColorTable, pixel_format: str = "BayerBG8",
                  wire_width_px: float = 20.0, window_px: int = 72,
                  gripper_radius_px: float = 48.0, sheath_px=(250.0, 630.0),
-                 lens: LensModel | None = None):
+                 lens: LensModel | None = None, keep_confidence: float = 0.5):
         self.colors = colors
+        # a tracking window's tip is kept while its pixels do not change only if it is
+        # at least this sure (vision.min_confidence): an unsure one, measured again,
+        # may come out sure
+        self.keep_confidence = keep_confidence
         self.lens = lens    # None: the raw image is the pinhole image
         self.raw = pixel_format.startswith("Bayer")
         self.pattern = pattern_name(pixel_format) if self.raw else None
@@ -106,13 +114,15 @@ class WireDetector:
         self._missed_at: list[int | None] = [None] * n   # whole-frame search, not found
         self._memo: list[WindowMemo | None] = [None] * n   # the last tracking window's tip
         self.timing_ms: dict[str, float] = {}
+        self._sheath_at: int | None = None   # the frame the sheath exit was located on
 
     def forget(self) -> None:
         """A new cable: forget where the last one's wires were seen, which were not
-        found, and every tracking window's kept tip."""
+        found, every tracking window's kept tip, and where its sheath lay."""
         self._seen = [None] * len(self._seen)
         self._missed_at = [None] * len(self._missed_at)
         self._memo = [None] * len(self._memo)
+        self._sheath_at = None
 
     # ---- public -------------------------------------------------------------------
 
@@ -132,7 +142,8 @@ class WireDetector:
                       if v.colors_file else ColorTable.from_recipe(recipe))
         opts = {"wire_width_px": v.wire_width_px, "window_px": v.window_px,
                 "gripper_radius_px": v.gripper_radius_px, "sheath_px": tuple(v.sheath_px),
-                "lens": LensModel.from_config(cfg.camera), **overrides}
+                "lens": LensModel.from_config(cfg.camera),
+                "keep_confidence": v.min_confidence, **overrides}
         return cls(colors, pixel_format or cfg.camera.pixel_format, **opts)
     def detect(self, image: np.ndarray, predicted=None, gripper_px=None,
                held: int | None = None) -> list[WireTip]:
@@ -166,6 +177,8 @@ class WireDetector:
             todo = []
         t1 = time.perf_counter()
         if todo:
+            if predicted is None:
+                self._sheath_at = None
             full = self._reacquire(image, todo, g)
             for i in todo:
                 tips[i] = full[i]
@@ -277,7 +290,9 @@ class WireDetector:
         lab = cv2.cvtColor(norm, cv2.COLOR_BGR2Lab)
         raw = [self._clean(cv2.inRange(lab, lo, hi), g, scale=2) for lo, hi in self._bounds]
         union_raw = np.bitwise_or.reduce(raw) if raw else np.zeros(lab.shape[:2], np.uint8)
-        self._locate_sheath(lab, union_raw)
+        if self._sheath_at is None or self._frame_no - self._sheath_at >= SHEATH_EVERY:
+            self._locate_sheath(lab, union_raw)
+            self._sheath_at = self._frame_no
         # Only the box around what is in the wires' colours (and the sheath exit and the
         # gripper) is searched: the rest of the frame is table.
         start = (self.sheath_px - 0.5) / 2.0
@@ -359,8 +374,9 @@ class WireDetector:
                                                  self._frame_no):
             return memo.kept_tip()
         tip = self._track_in(image, i, p, g, window)
-        self._memo[i] = None if tip is None else WindowMemo(
-            window, pixels.copy(), g_near, self._luts, self._frame_no, tip)
+        keep = tip is not None and (tip.at_gripper or tip.confidence >= self.keep_confidence)
+        self._memo[i] = WindowMemo(window, pixels.copy(), g_near, self._luts,
+                                   self._frame_no, tip) if keep else None
         return None if tip is None else dataclasses.replace(tip)
 
     def _window(self, image, i: int, p) -> tuple[int, int, int, int] | None:
@@ -385,7 +401,7 @@ class WireDetector:
         if g is None:
             return None
         c0, r0, c1, r1 = window
-        reach = self.grip_r_bin + 2.0 * CELL
+        reach = self.grip_r_bin + 3.0   # the disk masked, and the touch test's margin
         if (g[0] < c0 / 2 - reach or g[0] > c1 / 2 + reach or g[1] < r0 / 2 - reach
                 or g[1] > r1 / 2 + reach):
             return None
