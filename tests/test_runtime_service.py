@@ -146,6 +146,21 @@ def test_cellctl_run_three_cables_with_rendered_vision(tmp_path):
     assert last["exit_code"] == 0
 
 
+def test_the_carried_offset_starts_where_the_wire_was_taken_up(tmp_path):
+    """Cable 13: the arm moves off with Black at once, 19 px before the vision process
+    sees its next frame. Its offset had been started against the gripper at that frame
+    (the carrier flag is sampled once a frame): 19 px off, the wire was taken for lost
+    and let go, then released 2.9 mm from its groove and reported done with three wires
+    seated (or timed out) — 6 of 6 runs; the in-process loop did it right. The control
+    process now says when it took the wire up (`carried_since`)."""
+    p = cellctl("run", "--cables", "1", "--first-seed", "13", "--data-dir", str(tmp_path))
+    out, err = p.communicate(timeout=120)
+    assert p.returncode == 0, err
+    cable = next(json.loads(x) for x in out.splitlines() if '"cable"' in x)
+    assert cable["outcome"] == "done" and cable["seated_truth"] == 4
+    assert cable["regrasps"] == 0
+
+
 def test_sigterm_mid_cable_stops_within_2_s(tmp_path):
     p = cellctl("run", "--cables", "5", "--first-seed", "5", "--data-dir", str(tmp_path),
                 env=TRUTH)

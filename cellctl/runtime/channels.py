@@ -73,7 +73,8 @@ RING = 64   # ticks of the gripper's image point kept for the vision process
 def world_layout(n_wires: int, points_per_wire: int) -> Layout:
     return Layout([
         ("t_s", 1), ("cable_id", 1), ("seed", 1), ("frame", 1), ("tool_px", 2),
-        ("gripper_closed", 1), ("held", 1), ("carrier", 1), ("gripper_px", 2),
+        ("gripper_closed", 1), ("held", 1), ("carrier", 1), ("carried_since", 1),
+        ("gripper_px", 2),
         ("gripper_vel", 2), ("seated", n_wires), ("known", n_wires),
         ("tips_px", 2 * n_wires), ("tip_dirs", 2 * n_wires),
         ("points_m", 2 * n_wires * points_per_wire),

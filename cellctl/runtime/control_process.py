@@ -119,6 +119,11 @@ class ControlProcess:
         self._ring_head = ch.world.field("ring_head")
         self._ring_k = 0
         self._tick_info = 0
+        # the wire the controller carries and the tick it took it up at: the vision
+        # process starts the carried offset against the gripper then (at rest on the
+        # wire), not at the first frame after, by when the arm may have moved off
+        self._carried: int | None = None
+        self._carried_since = 0.0
 
     # ---- commands -----------------------------------------------------------------
     def handle(self, cid: int, kind: Command, arg: float, deadlines: Deadlines) -> None:
@@ -219,6 +224,9 @@ class ControlProcess:
     # ---- bookkeeping after a tick ---------------------------------------------------
     def after_tick(self, decision) -> None:
         loop, book = self.loop, self.book
+        carried = self.ctrl.carried_wire
+        if carried != self._carried:
+            self._carried, self._carried_since = carried, self.t
         if book.active:
             m, tau = book.max_tau, loop.tau_nm
             for j in range(3):
@@ -330,7 +338,8 @@ class ControlProcess:
             vals = [self.t, float(self.book.cable_id), float(self.book.seed),
                     float(self.frame_k), 0.0, 0.0, 0.0,
                     -1.0 if held is None else float(held),
-                    -1.0 if carried is None else float(carried), x[0], x[1], xd[0], xd[1],
+                    -1.0 if carried is None else float(carried), self._carried_since,
+                    x[0], x[1], xd[0], xd[1],
                     *[float(v) for v in ctrl.seated], *[float(v) for v in ctrl.wires_known]]
             blk.data[:len(vals)] = vals
         blk.end()
@@ -352,7 +361,7 @@ class ControlProcess:
         vals = [self.t, float(self.book.cable_id), float(self.book.seed), float(self.frame_k),
                 *w.tool_px().tolist(), 1.0 if w.gripper_closed else 0.0,
                 -1.0 if held is None else float(held), -1.0 if carried is None else float(carried),
-                *out.x_px, *out.xd_px_s, *[float(s) for s in ctrl.seated],
+                self._carried_since, *out.x_px, *out.xd_px_s, *[float(s) for s in ctrl.seated],
                 *[float(k) for k in ctrl.wires_known], *w.tips_px().ravel().tolist(),
                 *w.tip_dirs_px().ravel().tolist()]
         blk = self.ch.world

@@ -133,7 +133,8 @@ class VisionProcess:
         g, gv = self._wv("gripper_px"), self._wv("gripper_vel")
         carrier = int(self._wv("carrier")[0])
         item = [t_cap + latency, t_cap, tips.tolist(), (float(g[0]), float(g[1]),
-                                                         float(gv[0]), float(gv[1])), carrier]
+                                                         float(gv[0]), float(gv[1])), carrier,
+                float(self._wv("carried_since")[0])]
         if self.pending and self.pending[-1][0] > item[0]:
             item[0] = self.pending[-1][0]
         self.pending.append(item)
@@ -143,8 +144,9 @@ class VisionProcess:
     def _deliver(self, now_t: float) -> None:
         est = self.est
         while self.pending and self.pending[0][0] <= now_t + 1e-9:
-            _due, t_cap, tips, _g, carrier = self.pending.popleft()
-            est.set_carrier(None if carrier < 0 else carrier, t_cap)
+            _due, t_cap, tips, _g, carrier, since = self.pending.popleft()
+            # taken up at `since` (a tick), not at this frame's exposure
+            est.set_carrier(None if carrier < 0 else carrier, since)
             est.update(t_cap, [r[:2] for r in tips], [r[2:4] for r in tips],
                        [r[4] > 0.5 for r in tips])
             self.frames += 1
@@ -217,7 +219,8 @@ class VisionProcess:
         gv = self._wv("gripper_vel")
         self.est.record_gripper(t_cap, gx, gy, float(gv[0]), float(gv[1]))
         carrier = int(self._wv("carrier")[0])
-        self.est.set_carrier(None if carrier < 0 else carrier, t_cap)
+        self.est.set_carrier(None if carrier < 0 else carrier,
+                             float(self._wv("carried_since")[0]))
         self.est.update(t_cap, [r[:2] for r in rows], [r[2:4] for r in rows],
                         [r[4] > 0.5 for r in rows])
         self.frames += 1

@@ -7,7 +7,9 @@ the latency is compensated rather than seen as lag (docs/design.md 7). A detecti
 than `gate_px` from the prediction is held back: something may be covering part of
 the wire (another wire carried across it, the gripper). Only when `confirm_frames`
 detections in a row agree on the new place is the track restarted there (the wire
-really moved: it slipped, escaped, or was pulled).
+really moved: it slipped, escaped, or was pulled). A track gone stale keeps the
+place it was last measured at for this test: a wire lost for a while (a seated one
+under wires laid over it later) is not moved by one confident misreading either.
 A wire not detected in `stale_frames` consecutive frames is reported as NaN; until
 then it is extrapolated for at most `horizon_frames` frame periods past its last
 detection and held there (an occluded loose wire does not move by itself, and a
@@ -126,10 +128,14 @@ class TipEstimator:
                 continue    # in jaws not (yet) carrying it: where its tip is, unknown
             p, v = self.pos[i], self.vel[i]
             dt = t_capture - self.t_meas[i]
-            if not math.isfinite(p[0]) or dt <= 0 or dt > self.stale_s:
+            if not math.isfinite(p[0]) or dt <= 0:
                 p[0], p[1], v[0], v[1] = zx, zy, 0.0, 0.0
             else:
-                px, py = p[0] + v[0] * dt, p[1] + v[1] * dt
+                # a stale track is where the wire was last measured (no extrapolation):
+                # a sighting far from it must be confirmed too — a seated wire lost
+                # under wires laid over it later is not moved by one misread frame
+                stale = dt > self.stale_s
+                px, py = (p[0], p[1]) if stale else (p[0] + v[0] * dt, p[1] + v[1] * dt)
                 rx, ry = zx - px, zy - py
                 if rx * rx + ry * ry > self.gate * self.gate and i != self.carrier:
                     if self._jump_confirmed(i, zx, zy):
@@ -137,8 +143,10 @@ class TipEstimator:
                         self.t_meas[i] = t_capture
                     self.t_seen[i] = t_capture
                     continue
+                self._jump[i] = None
+                if stale:
+                    p[0], p[1], v[0], v[1] = zx, zy, 0.0, 0.0
                 else:
-                    self._jump[i] = None
                     p[0], p[1] = px + a * rx, py + a * ry
                     v[0] += b / dt * rx
                     v[1] += b / dt * ry
