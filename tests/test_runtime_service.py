@@ -159,6 +159,16 @@ def test_the_carried_offset_starts_where_the_wire_was_taken_up(tmp_path):
     cable = next(json.loads(x) for x in out.splitlines() if '"cable"' in x)
     assert cable["outcome"] == "done" and cable["seated_truth"] == 4
     assert cable["regrasps"] == 0
+    # what `bench service` counts as done with a wire out: none here; the line the old
+    # build printed for this cable, one
+    from cellctl.bench.service import _done_with_a_wire_out
+
+    log = tmp_path / "stdout.txt"
+    log.write_text(out)
+    assert _done_with_a_wire_out(log) == []
+    log.write_text(out + json.dumps({**cable, "seated_truth": 3}) + "\n")
+    assert _done_with_a_wire_out(log) == [{"cable_id": cable["cable_id"], "seed": 13,
+                                           "seated_truth": 3, "n_wires": 4}]
 
 
 def test_sigterm_mid_cable_stops_within_2_s(tmp_path):

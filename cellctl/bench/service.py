@@ -83,10 +83,11 @@ def run(config_path: str, cables: int = 200, rate_hz: float = 200.0, window_s: f
     url = f"http://127.0.0.1:{api}/api/v1"
     with tempfile.TemporaryDirectory() as tmp:
         err = open(Path(tmp) / "stderr.txt", "w")  # noqa: SIM115 (closed below)
+        out = open(Path(tmp) / "stdout.txt", "w")  # noqa: SIM115 (closed below)
         proc = subprocess.Popen([sys.executable, "-m", "cellctl.cli", "run", "--config",
                                  config_path, "--data-dir", str(Path(tmp) / "data"),
                                  "--first-seed", str(first_seed)], env=env,
-                                stdout=subprocess.DEVNULL, stderr=err)
+                                stdout=out, stderr=err)
         zl = None
         try:
             c = httpx.Client(base_url=url, headers={"Authorization": f"Bearer {token}"},
@@ -106,10 +107,30 @@ def run(config_path: str, cables: int = 200, rate_hz: float = 200.0, window_s: f
             proc.send_signal(signal.SIGTERM)
             proc.wait(30)
             err.close()
+            out.close()
+        wire_out = _done_with_a_wire_out(Path(tmp) / "stdout.txt")
     res = _summary(cables, items, windows, zl.samples_ms if zl else [],
                    zl.transport_ms if zl else [], rate_hz)
+    res["done_with_a_wire_out"] = wire_out
     res["zenoh_state_ms"]["from_put"] = _pct(zl.put_ms if zl else [], (50, 99))
     return res
+
+
+def _done_with_a_wire_out(stdout_path: Path) -> list[dict]:
+    """The cables the service reported done while the simulated world held fewer wires
+    in their grooves (its `cable` lines' `seated_truth`): what a line would have
+    soldered with a wire out. Only the simulated cell knows this."""
+    out = []
+    for line in stdout_path.read_text().splitlines():
+        try:
+            ev = json.loads(line)
+        except ValueError:
+            continue
+        if (ev.get("event") == "cable" and ev.get("outcome") == "done"
+                and 0 <= ev.get("seated_truth", -1) < ev.get("n_wires", 0)):
+            out.append({"cable_id": ev["cable_id"], "seed": ev["seed"],
+                        "seated_truth": ev["seated_truth"], "n_wires": ev["n_wires"]})
+    return out
 
 
 def _wait_ready(c, proc, timeout_s: float = 120.0) -> None:
@@ -216,6 +237,10 @@ def render(res: dict) -> str:
         f"{res['cables_per_hour_by_window']['idle']}",
         *[f"  not soldered: cable {x['cable_id']} (seed {x['seed']}): {x['outcome']} "
           f"{x['reason']} after {x['cycle_time_s']} s" for x in res["not_soldered"]],
+        f"done with a wire out of its groove (the simulated world's truth): "
+        f"{len(res.get('done_with_a_wire_out', []))}"
+        + "".join(f"; cable {x['cable_id']} (seed {x['seed']}) {x['seated_truth']}/"
+                  f"{x['n_wires']} seated" for x in res.get("done_with_a_wire_out", [])),
         f"REST at {r['rate_hz']} req/s ({r['requests']} requests, {r['errors']} errors): "
         f"p50 {r['latency_ms']['p50']} ms  p99 {r['latency_ms']['p99']} ms  "
         f"p99.9 {r['latency_ms']['p99.9']} ms",
