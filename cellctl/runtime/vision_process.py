@@ -17,6 +17,7 @@ import math
 import signal
 import sys
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -24,6 +25,17 @@ from cellctl.config import CellConfig, load_config
 from cellctl.runtime.channels import Channels, Command, CommandReader
 from cellctl.runtime.rt import keep_off_cpu, loop_cpu
 from cellctl.vision.estimator import TipEstimator
+
+
+@dataclass
+class _PendingFrame:
+    """A detected frame waiting out the camera's latency on the cell's clock."""
+
+    due: float              # when it is delivered (cell clock)
+    t_cap: float            # its exposure
+    tips: list              # (N, 5) rows: x, y, ux, uy, at_jaws
+    carrier: int            # the carried wire at the exposure (-1: none)
+    carried_since: float    # the tick the controller took it up at
 
 
 class VisionProcess:
@@ -130,27 +142,26 @@ class VisionProcess:
                     latency += f.extra_latency_s
                 elif f.kind == "hide" and f.wire is not None:
                     tips[f.wire] = math.nan
-        g, gv = self._wv("gripper_px"), self._wv("gripper_vel")
-        carrier = int(self._wv("carrier")[0])
-        item = [t_cap + latency, t_cap, tips.tolist(), (float(g[0]), float(g[1]),
-                                                         float(gv[0]), float(gv[1])), carrier,
-                float(self._wv("carried_since")[0])]
-        if self.pending and self.pending[-1][0] > item[0]:
-            item[0] = self.pending[-1][0]
-        self.pending.append(item)
+        due = t_cap + latency
+        if self.pending and self.pending[-1].due > due:
+            due = self.pending[-1].due   # frames keep their order, as a queue would
+        self.pending.append(_PendingFrame(due, t_cap, tips.tolist(),
+                                          int(self._wv("carrier")[0]),
+                                          float(self._wv("carried_since")[0])))
         # the gripper where the encoders put it at the exposure (carried-wire mode)
-        self.est.record_gripper(t_cap, *item[3])
+        g, gv = self._wv("gripper_px"), self._wv("gripper_vel")
+        self.est.record_gripper(t_cap, float(g[0]), float(g[1]), float(gv[0]), float(gv[1]))
 
     def _deliver(self, now_t: float) -> None:
         est = self.est
-        while self.pending and self.pending[0][0] <= now_t + 1e-9:
-            _due, t_cap, tips, _g, carrier, since = self.pending.popleft()
-            # taken up at `since` (a tick), not at this frame's exposure
-            est.set_carrier(None if carrier < 0 else carrier, since)
-            est.update(t_cap, [r[:2] for r in tips], [r[2:4] for r in tips],
-                       [r[4] > 0.5 for r in tips])
+        while self.pending and self.pending[0].due <= now_t + 1e-9:
+            f = self.pending.popleft()
+            # taken up at `carried_since` (a tick), not at this frame's exposure
+            est.set_carrier(None if f.carrier < 0 else f.carrier, f.carried_since)
+            est.update(f.t_cap, [r[:2] for r in f.tips], [r[2:4] for r in f.tips],
+                       [r[4] > 0.5 for r in f.tips])
             self.frames += 1
-            self._publish(t_cap)
+            self._publish(f.t_cap)
 
     def _publish(self, t_cap: float, frame: float | None = None) -> None:
         est = self.est

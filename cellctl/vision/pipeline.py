@@ -182,8 +182,8 @@ class WireDetector:
             full = self._reacquire(image, todo, g)
             for i in todo:
                 tips[i] = full[i]
-                self._missed_at[i] = None if full[i].visible and not full[i].at_gripper else (
-                    self._frame_no)
+                found = full[i].visible and not full[i].at_gripper
+                self._missed_at[i] = None if found else self._frame_no
         self.last_reacquired = todo
         tips = [WireTip(t.color, None, None, False, 0.0) if t.at_gripper and i != held else t
                 for i, t in enumerate(tips)]
