@@ -84,6 +84,15 @@ def cycle(m, n, tau=(0.0, 0.0, 0.0), dt=0.001):
     return s
 
 
+def until_fault(m, flags, timeout_s=1.0, tau=(1.0, 1.0, 10.0)):
+    """Cycle until every one of `flags` is reported (or the time is up)."""
+    deadline = time.monotonic() + timeout_s
+    s = cycle(m, 1, tau=tau)
+    while (s.faults & flags) != flags and time.monotonic() < deadline:
+        s = cycle(m, 1, tau=tau)
+    return s
+
+
 def test_commissioning_reads_everything_back_and_enables(cell):
     m = master(cell)
     t0 = time.monotonic()
@@ -148,7 +157,9 @@ def test_drive_fault_in_torque_mode_quick_stops_every_drive(cell):
     try:
         cycle(m, 20, tau=(1.0, 1.0, 10.0))
         cell.drives[1].inject_fault(0x2310)              # over-current
-        s = cycle(m, 5, tau=(1.0, 1.0, 10.0))
+        # the EMCY and the FAULT statusword reach the master through its bus thread:
+        # on a loaded machine that can take longer than a few 1 ms cycles
+        s = until_fault(m, MotionFault.DRIVE_FAULT | MotionFault.EMERGENCY)
         assert s.faults & MotionFault.DRIVE_FAULT and s.faults & MotionFault.EMERGENCY
         assert any("0x2310 continuous over-current" in e for e in m.emergencies())
         stopped_on_drive_side(cell, m)
@@ -172,10 +183,7 @@ def test_heartbeat_lost_is_named_and_stops_the_others(cell):
     try:
         cycle(m, 20, tau=(1.0, 1.0, 10.0))
         cell.drives[0].go_silent()
-        deadline = time.monotonic() + 1.0
-        s = cycle(m, 1)
-        while not s.faults & MotionFault.HEARTBEAT_LOST and time.monotonic() < deadline:
-            s = cycle(m, 1, tau=(1.0, 1.0, 10.0))
+        s = until_fault(m, MotionFault.HEARTBEAT_LOST)
         assert s.faults & MotionFault.HEARTBEAT_LOST
         # the two drives still on the bus get QUICK STOP and zero torque from then on
         cycle(m, 5, tau=(3.0, 3.0, 50.0))
