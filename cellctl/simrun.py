@@ -66,7 +66,7 @@ def run(cfg: CellConfig, scenario: str, recipe_name: str | None = None, seed: in
     ctrl = TwoLevelController.from_config(cfg, recipe)
     rng = np.random.default_rng([seed, 0xCA3E7A])
     cam = cfg.camera
-    est = TipEstimator(len(recipe.wires), 1.0 / cam.fps)
+    est = TipEstimator.from_config(cfg, len(recipe.wires))
     measure = None
     if vision == "pipeline":
         measure = _pipeline_measure(cfg, recipe, sc.layout, world, ctrl, est, seed,

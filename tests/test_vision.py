@@ -301,6 +301,31 @@ def test_a_carried_wire_starts_where_it_was_last_seen_and_keeps_its_offset_in_th
     assert pos[0][1] == pytest.approx(297.0, abs=1.0)
 
 
+def test_an_offset_clear_of_the_jaws_gives_way_to_sightings_in_them():
+    """Cable 3 of the service, once: the held wire's offset started 129 px off (the tip
+    put out in the open) while every later sighting saw the wire run under the jaws; the
+    offset was kept, and the arm pulled a wire taut for 20 s. Sightings in the jaws now
+    move an offset that puts the tip clear of them — when three agree, not on one."""
+    est = TipEstimator(1, 1 / 60, jaws_px=44.0)
+    est.record_gripper(0.0, 400.0, 300.0, 0.0, 0.0)
+    est.update(-0.02, [[391.0, 429.0]])             # a last sighting far off the jaws
+    est.set_carrier(0)
+    _carrying(est, 0.04, None, at_jaws_every=1)     # two sightings in the jaws
+    pos, _ = est.predict(0.04)
+    assert pos[0][1] == pytest.approx(429.0, abs=1.0)     # two are not enough
+    _carrying(est, 0.2, None, at_jaws_every=1)
+    pos, _ = est.predict(0.2)
+    assert pos[0] == pytest.approx([400.0 + 200.0, 300.0], abs=1.0)   # at the jaws
+    # an offset within the jaws' reach is kept (where in the jaws is not seen)
+    est = TipEstimator(1, 1 / 60, jaws_px=44.0)
+    est.record_gripper(0.0, 400.0, 300.0, 0.0, 0.0)
+    est.update(-0.02, [[430.0, 320.0]])
+    est.set_carrier(0)
+    _carrying(est, 0.2, None, at_jaws_every=1)
+    pos, _ = est.predict(0.2)
+    assert pos[0] == pytest.approx([400.0 + 200.0 + 30.0, 320.0], abs=1.0)
+
+
 def test_a_sighting_in_the_jaws_does_not_move_a_wire_not_yet_carried():
     """Shut on a wire before it is carried (the valve's last milliseconds): seeing it
     run under the jaws does not put its tip at the jaws' centre."""

@@ -76,7 +76,7 @@ def run(cfg: CellConfig, cables: int = 10, repeats: int = 5, first_seed: int = 0
                                                                scenes == "varied"):
         det = WireDetector.from_config(cable_cfg, recipe,
                                        colors=ColorTable.from_recipe(recipe))
-        est = TipEstimator(len(recipe.wires), 1.0 / cfg.camera.fps)
+        est = TipEstimator.from_config(cfg, len(recipe.wires))
         for _ in range(repeats):
             t0 = time.perf_counter()
             tips = det.detect(f.image)

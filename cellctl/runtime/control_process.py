@@ -79,7 +79,7 @@ class ControlProcess:
         self.t = 0.0
         self.simulated = cfg.drivers.simulated
         self.ctrl = TwoLevelController.from_config(cfg, recipe)
-        est = TipEstimator(self.n, 1.0 / cfg.camera.fps)
+        est = TipEstimator.from_config(cfg, self.n)
         self.wires = SharedWires(ch.vision, est)
         self.cell = None
         if self.simulated:

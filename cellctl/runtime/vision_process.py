@@ -48,7 +48,7 @@ class VisionProcess:
         self.n = len(self.recipe.wires)
         self.ppw = cfg.sim.wire.segments + 1
         self.mode = cfg.sim.service_vision
-        self.est = TipEstimator(self.n, 1.0 / cfg.camera.fps)
+        self.est = TipEstimator.from_config(cfg, self.n)
         self.cmds = CommandReader(ch.cmd_vision)
         from sim_backend.world_view import WorldView
 

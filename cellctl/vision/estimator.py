@@ -29,8 +29,14 @@ the held wire, and a wire that slips out shows as a growing offset at once.
 The offset starts as where the wire was last seen against the gripper when it was
 taken up (the jaws cover a tip held at its end: that sighting is the last true one).
 A sighting "in the jaws" (`at_jaws`: the detector saw the wire run under the
-gripper) says the wire is still held, not where its tip is: it keeps the offset. A
-sighting more than `gate_px` off the held position moves the offset only when
+gripper) says the wire is still held, not where its tip is: it keeps the offset —
+unless the offset puts the tip well clear of the jaws (farther than `jaws_px` +
+`gate_px` from their centre). The wire's end is then seen under the jaws and the
+offset says it is out in the open, where the detector would have found it; when
+`confirm_frames` such sightings agree, the tip is taken to be at the jaws. Without
+this, an offset started wrong stays wrong for good: the controller carries a tip
+that is not there, into a taut wire (cable 3 of the service, once in ~60 runs).
+A sighting more than `gate_px` off the held position moves the offset only when
 `confirm_frames` agree (one misread frame must not read as a slip).
 """
 
@@ -42,19 +48,26 @@ import math
 class TipEstimator:
     def __init__(self, n_wires: int, frame_period_s: float, alpha: float = 0.6,
                  beta: float = 0.25, gate_px: float = 20.0, stale_frames: int = 6,
-                 horizon_frames: float = 2.0, confirm_frames: int = 3):
+                 horizon_frames: float = 2.0, confirm_frames: int = 3,
+                 jaws_px: float = 48.0):
         self.n = n_wires
         self.period = frame_period_s
         self.alpha, self.beta, self.gate = alpha, beta, gate_px
         self.stale_s = stale_frames * frame_period_s
         self.horizon_s = horizon_frames * frame_period_s
         self.confirm = confirm_frames
+        self.clear_of_jaws2 = (jaws_px + gate_px) ** 2
         # Gripper image positions of the last ~0.25 s, one per control step (ring buffer).
         self._ring = 256
         self._gt = [-math.inf] * self._ring
         self._gx = [0.0] * self._ring
         self._gy = [0.0] * self._ring
         self.reset()
+
+    @classmethod
+    def from_config(cls, cfg, n_wires: int) -> TipEstimator:
+        """The estimator of a cell: its camera's frame period, its gripper's size."""
+        return cls(n_wires, 1.0 / cfg.camera.fps, jaws_px=cfg.vision.gripper_radius_px)
 
     def reset(self) -> None:
         n = self.n
@@ -69,6 +82,7 @@ class TipEstimator:
         self.carrier: int | None = None
         self.offset = [0.0, 0.0]
         self._offset_ok = False
+        self._jaws_disagree = 0   # at-jaws sightings in a row against an offset clear of them
         self._gk = 0
         self._g_now = (0.0, 0.0, 0.0, 0.0, 0.0)
 
@@ -79,6 +93,7 @@ class TipEstimator:
         if wire != self.carrier:
             self.carrier = wire
             self._offset_ok = False
+            self._jaws_disagree = 0
             g = None if t is None else self._gripper_at(t)
             if g is None and self._gk:
                 g = self._g_now[1:3]
@@ -172,6 +187,7 @@ class TipEstimator:
         docstring); its position state follows the jaws."""
         off = self.offset
         if not at_jaws:
+            self._jaws_disagree = 0
             ox, oy = zx - g[0], zy - g[1]
             if not self._offset_ok:
                 off[0], off[1] = ox, oy
@@ -184,6 +200,13 @@ class TipEstimator:
                 off[0], off[1] = ox, oy
         elif not self._offset_ok:
             return      # in the jaws, but where in them is not known yet
+        elif off[0] * off[0] + off[1] * off[1] > self.clear_of_jaws2:
+            self._jaws_disagree += 1
+            if self._jaws_disagree >= self.confirm:
+                off[0], off[1] = zx - g[0], zy - g[1]     # the sighting is the jaws
+                self._jaws_disagree = 0
+        else:
+            self._jaws_disagree = 0
         p, v = self.pos[i], self.vel[i]
         p[0], p[1] = g[0] + off[0], g[1] + off[1]
         v[0] = v[1] = 0.0
