@@ -457,3 +457,44 @@ def test_a_wire_not_found_is_searched_for_on_the_whole_frame_every_few_frames(cf
     det.forget()
     det.detect(f.image, predicted=unknown)
     assert det.last_reacquired == [0, 1, 2, 3]
+
+
+# ---- the free end on masks recorded in the closed loop -------------------------------
+# Red's mask (binned px, the whole-frame search's box), the other wires and the
+# gripper over it, and the sheath exit the search starts from, as the detector had
+# them on two frames of unseen cables (cellctl sim random --vision pipeline).
+DATA = __import__("pathlib").Path(__file__).parent / "data"
+
+
+def _recorded_mask(name: str):
+    d = np.load(DATA / name)
+    return d["mask"], tuple(d["start"]), d["cover"]
+
+
+def test_a_wire_laid_along_itself_does_not_end_beside_the_sheath():
+    """Cable 50059, frame 214: seated Red lies under Black and White, laid along it
+    later; its mask is three pieces — a bit at the sheath, its body, a bit near the
+    groove. The path ran out along the body, jumped back under the covering wires to
+    the bit at the sheath and ended there: Red reported 300 px from its end, sure
+    enough to be taken as escaped, and the loop grasped it by its root. A piece the
+    wire may start from is never its far end."""
+    from cellctl.vision.wire_end import free_end
+
+    mask, start, cover = _recorded_mask("red_laid_along_itself.npz")
+    (ex, ey), _back = free_end(mask, start, cover)
+    assert math.hypot(ex - start[0], ey - start[1]) > 100.0
+    assert 185.0 <= ex <= 205.0 and 100.0 <= ey <= 130.0      # the bit near the groove
+
+
+def test_a_wire_covered_from_the_sheath_to_near_its_end_is_found():
+    """Cable 50100, frame 1: Black lies over Red from the sheath to 20 px before Red's
+    end; of Red only the end is seen, 47 grid cells (≈ 380 px) from the exit under
+    Black all the way. A piece that far was not tried as a start (40 cells at most):
+    Red was never found, and the loop waited 20 s for it."""
+    from cellctl.vision.wire_end import free_end
+
+    mask, start, cover = _recorded_mask("red_covered_from_the_sheath.npz")
+    end = free_end(mask, start, cover)
+    assert end is not None
+    (ex, ey), _back = end
+    assert 280.0 <= ex <= 305.0 and 205.0 <= ey <= 235.0      # Red's visible end

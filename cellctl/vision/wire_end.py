@@ -10,8 +10,10 @@ The free end is found along the wire, not by straight-line distance (a wire that
 bends back has points farther from the sheath than its end): the mask is pooled onto
 a coarse grid whose cells form a graph — 8-neighbours joined at their distance — and
 the cell farthest from the sheath exit along it (scipy's Dijkstra) is the free end.
-The search starts only near the sheath exit (from each piece seen there; the longest
-path wins): a wire not seen leaving the sheath is not found, rather than found on
+The search starts only near the sheath exit (from every piece seen there at once, each
+cell's distance counted from its nearest start, so that a piece the wire may start
+from is never its far end), or from a piece the other wires reach from the exit
+without a break: a wire not seen leaving the sheath is not found, rather than found on
 something else of its colour.
 
 Pieces (runs of cells cut where something hides the wire) are joined only where a
@@ -45,6 +47,9 @@ COVERED_GAP_COS = math.cos(math.radians(60.0))
 MIN_WIRE_AREA_R2 = 6.0     # a piece of wire covers at least this many radii squared
 MIN_PATH_CELLS = 6.0       # a path from the sheath shorter than this found no wire
 START_CELLS = 18.0         # the search's first cell lies this near the sheath exit
+# a piece first seen this far from the exit may be where a wire covered from the sheath
+# on comes out (under cover all the way): about a wire's length (20 mm, 400 px here)
+FAR_START_CELLS = 56.0
 
 _K3 = np.ones((3, 3), np.uint8)
 # right, down-left, down, down-right: with their mirrors, all eight neighbours
@@ -178,7 +183,7 @@ def _start_offset(pts, k: int, d: float, under_cover: np.ndarray | None) -> floa
     to it, so that it may have run under them; None: not our wire's start."""
     if d <= START_CELLS:
         return d
-    if d > COVERED_GAP_CELLS or under_cover is None:
+    if d > FAR_START_CELLS or under_cover is None:
         return None
     x, y = int(pts[k, 0]), int(pts[k, 1])
     return GAP_COST * d if under_cover[y, x] else None
@@ -200,20 +205,37 @@ def _reached_under_cover(core: np.ndarray, cover: np.ndarray, exit_xy) -> np.nda
 
 
 def _longest_path(graph, pts, starts, d2, cover):
-    """(length, farthest cell, predecessors) of the longest path from any of the
-    starts (cell, piece members) that may be the wire's start (`cover`: the cells
-    reached from the exit under cover, or None); None if none is."""
-    best = None
+    """(length, farthest cell, predecessors) of the longest path from the starts
+    (cell, piece members) that may be the wire's start (`cover`: the cells reached
+    from the exit under cover, or None); None if none is. A cell's distance along the
+    wire is from its nearest start, each start at its own offset from the exit: a
+    piece the wire may start from is then never its far end, though bridges reach it
+    from the far side too (a seated wire under the wires laid along it later: the
+    path ran out along it, jumped back under them to the piece it began in, and ended
+    beside the sheath)."""
+    n = graph.shape[0]
+    firsts, offsets = [], []
     for k, _ia in starts:
         offset = _start_offset(pts, k, math.sqrt(d2[k]), cover)
-        if offset is None:
-            continue
-        dist, pred = dijkstra(graph, indices=k, return_predecessors=True)
-        reach = np.isfinite(dist)
-        far = int(np.argmax(np.where(reach, dist, -1.0)))
-        if reach.sum() >= 3 and (best is None or offset + dist[far] > best[0]):
-            best = (offset + float(dist[far]), far, pred)
-    return best
+        if offset is not None:
+            firsts.append(k)
+            offsets.append(max(offset, 1e-6))    # a zero weight would be no edge
+    if not firsts:
+        return None
+    # one search from a virtual cell n joined to every start at its offset
+    g = graph.tocoo()
+    rows = np.concatenate([g.row, np.full(len(firsts), n)])
+    cols = np.concatenate([g.col, np.array(firsts)])
+    costs = np.concatenate([g.data, np.array(offsets)])
+    joined = csr_matrix((costs, (rows, cols)), shape=(n + 1, n + 1))
+    dist, pred = dijkstra(joined, indices=n, return_predecessors=True)
+    dist, pred = dist[:n], pred[:n].copy()
+    pred[pred == n] = -9999            # the starts have no predecessor on the wire
+    reach = np.isfinite(dist)
+    if reach.sum() < 3:
+        return None
+    far = int(np.argmax(np.where(reach, dist, -1.0)))
+    return float(dist[far]), far, pred
 
 
 def _pooled(m: np.ndarray) -> np.ndarray:
