@@ -200,3 +200,32 @@ def test_a_seated_wire_seen_short_of_its_groove_is_taken_again(cfg):
     assert (Decision.ESCAPED, 1) in events and not c.seated[1]
     events, c = run(0.0)
     assert (Decision.ESCAPED, 1) not in events and c.seated[1]
+
+
+def test_a_wire_found_off_its_groove_inside_its_region_is_the_target_not_home(cfg):
+    """Eq. (7) calls a wire 23 px from its groove aligned (0 < a_i < ½ inside δ_II);
+    the seat check has found it out of the groove. Eq. (8) alone then went home with
+    it out, or (a_i > 0) held x_o between it and home for good — unseen cable 50169
+    parked 25 px short of home for 17 s. Found off its groove, it is the target
+    (a_i = 1) until it is seated again."""
+    c = TwoLevelController.from_config(cfg)
+    q = home_q(c)
+    wires = c.grooves_px.copy()                      # all first seen in their grooves
+    out_px = np.array([16.0, -16.0])                 # 23 px: eq. (7) a_i ≈ 0.17
+    targets, events = [], []
+    for k in range(300):
+        if k == 20:
+            wires[2] = c.grooves_px[2] + out_px
+        out = c.step(k * 0.001, q, np.zeros(3), wires, False)
+        targets.append(out.target)
+        if out.event is not None:
+            events.append(out.event)
+    from cellctl.control.weights import region_sigma
+
+    k = cfg.controller
+    a_eq7, _ = region_sigma(float(out_px @ out_px), k.delta_II_px, k.kappa_II)
+    assert 0.0 < a_eq7 < 0.5                           # eq. (7) itself: "aligned"
+    assert (Decision.ESCAPED, 2) in events and not c.seated[2]
+    assert targets[-1] == 2
+    assert out.a[2] == 1.0
+    assert np.allclose(out.x_o, wires[2], atol=0.5)    # x_o on it, not blended

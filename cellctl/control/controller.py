@@ -467,12 +467,18 @@ class TwoLevelController:
         or when it was last seen inside eq. (7)'s region around its groove (a_i < 1).
         That last sighting may have been a misreading near other wires or the gripper,
         and a position that stopped inside the region would hold x_o between that wire
-        and home for ever. When the wire is seen again, eq. (7) acts on it."""
+        and home for ever. When the wire is seen again, eq. (7) acts on it.
+
+        A wire the seat check found off its groove while eq. (7) still calls it
+        aligned (`off_groove`) counts as not aligned (HOLD: a_i = 1) until it is seated
+        again: else home is reached with it out (a_i = 0), or x_o stays between it and
+        home for ever (0 < a_i < ½: unseen cable 50169 parked 25 px short of home for
+        17 s, Green's end read 23 px from its groove)."""
         seq, g, seen = self.seq, self._a_gate, self._seen
         dII2 = self._dII * self._dII
         for i in range(self.n_wires):
             unseen_home = not seen[i] and (seq.seated[i] or self._near_groove(i, dII2))
-            if seq.hold[i]:
+            if seq.hold[i] or seq.off_groove[i]:
                 g[i] = HOLD
             elif self._blocked[i] or seq.defer[i] or unseen_home:
                 g[i] = SKIP

@@ -43,6 +43,9 @@ class GripSequencer:
         self.held: int | None = None
         self.t_mark = 0.0
         self.seated = [False] * self.n
+        # seated, then seen off its groove by the seat check while eq. (7) still calls it
+        # aligned: not aligned until it is seated again (the controller's a-gate)
+        self.off_groove = [False] * self.n
         self.seen = [False] * self.n
         self.all_seen = False
         self.lost_since: float | None = None
@@ -117,6 +120,7 @@ class GripSequencer:
                 self.escape_since[j] = None
         if found is not None:
             self.seated[found] = False
+            self.off_groove[found] = st.raw_a[found] <= 0.5
             self.escape_since[found] = None
             self.defer[found] = False  # an escaped wire may interrupt the held one
             self.switches += 1
@@ -226,6 +230,7 @@ class GripSequencer:
             # The target this step was chosen with the hold gate still on: the next
             # grasp is decided next step, by eq. (8) without it.
             self.seated[i] = True
+            self.off_groove[i] = False
             self.seats[i] += 1
             if self.seats[i] > cfg.max_regrasps + 1:
                 # Released at its groove again and again, yet it never stays (groove
