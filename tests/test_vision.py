@@ -498,3 +498,28 @@ def test_a_wire_covered_from_the_sheath_to_near_its_end_is_found():
     assert end is not None
     (ex, ey), _back = end
     assert 280.0 <= ex <= 305.0 and 205.0 <= ey <= 235.0      # Red's visible end
+
+
+def test_an_end_seen_only_as_a_stub_is_unsure():
+    """Cable 51089: seated Red under Green laid over it showed a stub of 2 radii above
+    Green; its axis came from the stub's outline (80° off), the tip 12 px into the
+    groove with confidence 0.89 — taken for out, and re-seated until reseat_limit. Seen
+    for less than 2.5 radii behind its end, a wire's tip is unsure; seen longer, not."""
+    import cv2
+
+    from cellctl.vision.tip import insulation_end
+
+    def confidence(visible_px: int) -> float:
+        image = np.full((100, 120, 3), 128, np.uint8)
+        mask = np.zeros((100, 120), np.uint8)
+        cv2.line(image, (60 - visible_px, 50), (60, 50), (40, 40, 200), 10)
+        cv2.line(mask, (60 - visible_px, 50), (60, 50), 255, 10)
+        ys, xs = np.nonzero(mask)
+        cap = insulation_end(xs, ys, 62.0, 50.0, 10.0, 0.0, 5.0,
+                             cv2.GaussianBlur(image, (3, 3), 0.8))
+        assert cap.tx == pytest.approx(65.0, abs=0.5)        # the end itself is found
+        return cap.fill
+
+    assert confidence(40) >= 0.5          # 9 radii of wire behind the end
+    assert confidence(4) >= 0.5           # 2.8 radii (the round cap's included)
+    assert confidence(2) < 0.5            # 2.4 radii: a stub

@@ -45,6 +45,12 @@ ONE_EDGE_CONFIDENCE = 0.45   # the wire's axis from one silhouette edge and its 
 ONE_EDGE_MEASURED_CONFIDENCE = 0.8   # ... and its width measured a little further back
 MASK_AXIS_CONFIDENCE = 0.45  # from the mask alone (shading may leave a side out)
 SEARCH_BACK_R = 6.0    # how far back (radii) from the mask's far end the insulation may end
+# a wire seen for less than this (radii) behind its end — the rest under another wire —
+# gives its axis, and so its tip, from a stub's outline: reported unsure (a seated wire
+# under the one laid over it was read 12 px into its groove, sure, and taken again and
+# again: unseen cable 51089)
+STUB_R = 2.5
+STUB_CONFIDENCE = 0.3
 MIN_CONTRAST = 8.0     # normalised levels from insulation to what lies beyond: ~3σ of noise
 EDGE_CONTRAST = 20.0   # the same for a silhouette edge, whose place sets the axis
 
@@ -337,4 +343,7 @@ def insulation_end(xs: np.ndarray, ys: np.ndarray, ex: float, ey: float, hint_x:
     bxs, bys = xs[band], ys[band]
     fill = min(1.0, len(bxs) / (0.5 * math.pi * r * r))
     wire_like = 1.0 if 0.4 * 2 * r <= w_body <= 1.6 * 2 * r else 0.3
-    return Cap(float(tx), float(ty), ux, uy, bxs, bys, fill * sharp * wire_like * axis_sure)
+    seen_back = s_tip - float(along[near].min()) if near.any() else 0.0
+    stub = STUB_CONFIDENCE if seen_back < STUB_R * r else 1.0
+    return Cap(float(tx), float(ty), ux, uy, bxs, bys,
+               fill * sharp * wire_like * axis_sure * stub)
