@@ -225,12 +225,13 @@ def _pipeline_measure(cfg: CellConfig, recipe, layout, world, ctrl, est, seed: i
     """Render the frame the camera exposes now and run the vision pipeline on it,
     tracking around the estimator's prediction, with the gripper masked where the
     encoders put it."""
-    from cellctl.vision.pipeline import measurement_rows, predicted_with_seated
+    from cellctl.vision.pipeline import SteadySightings, predicted_with_seated
     from sim_backend.render import CameraRenderer
 
     renderer = CameraRenderer(cfg, recipe, layout, seed=seed, style=scene_style(cfg, recipe,
                                                                               scenario, seed))
     detector = sim_detector(cfg, recipe, renderer)
+    steady = SteadySightings(len(recipe.wires), cfg.vision.min_confidence)
 
     def measure(t: float):
         frame = renderer.render(world, t)
@@ -241,7 +242,7 @@ def _pipeline_measure(cfg: CellConfig, recipe, layout, world, ctrl, est, seed: i
                                held=held)
         # unsure sightings only for a wire never yet seen well
         strict = [s or k for s, k in zip(ctrl.seated, ctrl.wires_known, strict=True)]
-        return measurement_rows(tips, cfg.vision.min_confidence, strict=strict)
+        return steady.rows(tips, strict)
 
     return measure
 

@@ -474,10 +474,11 @@ def _recorded_mask(name: str):
 def test_a_wire_laid_along_itself_does_not_end_beside_the_sheath():
     """Cable 50059, frame 214: seated Red lies under Black and White, laid along it
     later; its mask is three pieces — a bit at the sheath, its body, a bit near the
-    groove. The path ran out along the body, jumped back under the covering wires to
-    the bit at the sheath and ended there: Red reported 300 px from its end, sure
-    enough to be taken as escaped, and the loop grasped it by its root. A piece the
-    wire may start from is never its far end."""
+    groove. The path ran out along the body to the bit near the groove (too short to
+    show a direction), jumped 30 cells back from it under the covering wires to the
+    bit at the sheath and ended there: Red reported 300 px from its end, sure enough
+    to be taken as escaped, and the loop grasped it by its root. A gap that long needs
+    both pieces' directions."""
     from cellctl.vision.wire_end import free_end
 
     mask, start, cover = _recorded_mask("red_laid_along_itself.npz")
@@ -523,3 +524,27 @@ def test_an_end_seen_only_as_a_stub_is_unsure():
     assert confidence(40) >= 0.5          # 9 radii of wire behind the end
     assert confidence(4) >= 0.5           # 2.8 radii (the round cap's included)
     assert confidence(2) < 0.5            # 2.4 radii: a stub
+
+
+def test_an_unsure_tip_steady_in_one_place_counts_for_a_seated_wire():
+    """Cables 52030, 52051: Black pulled out of the jaws lay on the dark fixture, seen
+    within a pixel every frame at 0.1-0.45 — never sure, so never given to the
+    estimator for a wire taken for seated, and the cell went home with it out. Twelve
+    frames above 0.3 in one place count as sure; a covered end (at most 0.3) never
+    does, nor a sighting that moves."""
+    from cellctl.vision.pipeline import SteadySightings, WireTip
+
+    def run(confidences, step_px=0.0, strict=True):
+        steady = SteadySightings(1, min_confidence=0.5)
+        given = []
+        for k, c in enumerate(confidences):
+            tip = WireTip("black", 634.0 + k * step_px, 610.0, True, c)
+            given.append(math.isfinite(steady.rows([tip], [strict])[0][0]))
+        return given
+
+    noisy = [0.34, 0.12, 0.43, 0.38, 0.32, 0.39] * 4
+    given = run(noisy)
+    assert not any(given[:13]) and all(given[14:])    # the 12th above 0.3 is frame 14
+    assert not any(run([0.3, 0.27, 0.29] * 10))       # a covered end's confidence
+    assert not any(run([0.4] * 30, step_px=4.0))      # a sighting that moves
+    assert all(run([0.2] * 5, strict=False))          # never seen well: taken as it is

@@ -49,6 +49,9 @@ class VisionProcess:
         self.ppw = cfg.sim.wire.segments + 1
         self.mode = cfg.sim.service_vision
         self.est = TipEstimator.from_config(cfg, self.n)
+        from cellctl.vision.pipeline import SteadySightings
+
+        self.steady = SteadySightings(self.n, cfg.vision.min_confidence)
         self.cmds = CommandReader(ch.cmd_vision)
         from sim_backend.world_view import WorldView
 
@@ -90,6 +93,7 @@ class VisionProcess:
         sc = build(self.scenario, self.cfg, self.recipe, seed)
         self.faults = sc.camera_faults
         self.est.reset()
+        self.steady.forget()
         self.pending.clear()
         self.rng = np.random.default_rng([seed, 0xCA3E7A])
         if self.mode == "pipeline":
@@ -105,7 +109,7 @@ class VisionProcess:
 
     # ---- per frame --------------------------------------------------------------
     def _frame(self) -> None:
-        from cellctl.vision.pipeline import measurement_rows, predicted_with_seated
+        from cellctl.vision.pipeline import predicted_with_seated
 
         v = self.view
         t_cap = v.t
@@ -128,8 +132,7 @@ class VisionProcess:
             seated = self._wv("seated") > 0.5
             known = self._wv("known") > 0.5
             strict = [bool(s or k) for s, k in zip(seated, known, strict=True)]
-            tips = np.array(measurement_rows(tips, self.cfg.vision.min_confidence, strict),
-                            float)
+            tips = np.array(self.steady.rows(tips, strict), float)
         else:
             truth = self._wv("tips_px").reshape(self.n, 2)
             tips = np.hstack([
@@ -209,7 +212,7 @@ class VisionProcess:
     def _device_frame(self) -> None:
         """One frame of a real (or HIL) camera: stamped by the camera, mapped to the
         loop's clock, detected, and given to the estimator at once (its latency is real)."""
-        from cellctl.vision.pipeline import measurement_rows, predicted_with_seated
+        from cellctl.vision.pipeline import predicted_with_seated
 
         frame = self.camera.latest()
         if frame is None or frame.id == self._last_frame_id or self.frozen:
@@ -226,7 +229,7 @@ class VisionProcess:
         self._conf = [t.confidence if t.visible else 0.0 for t in tips]
         strict = [bool(s or k) for s, k in zip(self._wv("seated") > 0.5,
                                                 self._wv("known") > 0.5, strict=True)]
-        rows = measurement_rows(tips, self.cfg.vision.min_confidence, strict)
+        rows = self.steady.rows(tips, strict)
         gv = self._wv("gripper_vel")
         self.est.record_gripper(t_cap, gx, gy, float(gv[0]), float(gv[1]))
         carrier = int(self._wv("carrier")[0])
@@ -308,6 +311,7 @@ class VisionProcess:
                     if cid != self.cable_id:
                         self.cable_id = cid
                         self.est.reset()
+                        self.steady.forget()
                         self.detector.forget()
                         self._publish(-1e9, frame=-1.0)
                 self._device_frame()

@@ -603,6 +603,48 @@ def measurements(tips: list[WireTip], min_confidence: float = 0.0,
     return out
 
 
+class SteadySightings:
+    """Measurement rows (`measurement_rows`) in which an unsure tip seen in one place
+    for `frames` frames counts as sure for a wire held to sure sightings (seated, or
+    seen well before). A wire lying on the dark fixture shows one silhouette edge and
+    little contrast (confidence 0.1-0.45, with the noise): never sure, its sightings
+    were never given to the estimator, and a wire pulled out of the jaws stayed
+    "seated" for good (unseen cables 52030, 52051: carried as an empty gripper to the
+    groove, then seen lying 110-150 px away, within a pixel, every frame). A frame
+    counts towards it when its confidence is above `floor`: unsure for a reason every
+    frame shares — a covered end, a stub, a tip near the gripper (each x0.3, so at most
+    0.3) — never does; a sighting elsewhere starts the count again."""
+
+    def __init__(self, n_wires: int, min_confidence: float, floor: float = 0.3,
+                 frames: int = 12, radius_px: float = 3.0):
+        self.min_confidence = min_confidence
+        self.floor = floor
+        self.frames = frames            # 0.2 s at 60 fps
+        self.radius2 = radius_px * radius_px
+        self._at: list[tuple[float, float] | None] = [None] * n_wires
+        self._count = [0] * n_wires
+
+    def forget(self) -> None:
+        """A new cable."""
+        self._at = [None] * len(self._at)
+        self._count = [0] * len(self._count)
+
+    def rows(self, tips: list[WireTip], strict) -> list[list[float]]:
+        held_to_sure = list(strict)
+        for i, t in enumerate(tips):
+            if not t.visible or t.at_gripper:
+                self._at[i], self._count[i] = None, 0
+                continue
+            at = self._at[i]
+            if at is None or (t.x - at[0]) ** 2 + (t.y - at[1]) ** 2 > self.radius2:
+                self._at[i], self._count[i] = (t.x, t.y), 0
+            if self.floor < t.confidence < self.min_confidence:
+                self._count[i] += 1
+            if self._count[i] >= self.frames:
+                held_to_sure[i] = False
+        return measurement_rows(tips, self.min_confidence, held_to_sure)
+
+
 def measurement_rows(tips: list[WireTip], min_confidence: float = 0.0,
                      strict=None) -> list[list[float]]:
     """The tips as `measurements` gives them, each row extended with the wire's

@@ -10,18 +10,20 @@ The free end is found along the wire, not by straight-line distance (a wire that
 bends back has points farther from the sheath than its end): the mask is pooled onto
 a coarse grid whose cells form a graph — 8-neighbours joined at their distance — and
 the cell farthest from the sheath exit along it (scipy's Dijkstra) is the free end.
-The search starts only near the sheath exit (from every piece seen there at once, each
-cell's distance counted from its nearest start, so that a piece the wire may start
-from is never its far end), or from a piece the other wires reach from the exit
-without a break: a wire not seen leaving the sheath is not found, rather than found on
-something else of its colour.
+The search starts only near the sheath exit (from each piece seen there; the longest
+path wins), or from a piece the other wires reach from the exit without a break: a
+wire not seen leaving the sheath is not found, rather than found on something else of
+its colour.
 
 Pieces (runs of cells cut where something hides the wire) are joined only where a
 wire could run on unseen: across a gap that something covers (another wire, the
 gripper's disk) or a short one, and along a consistent direction — the gap heads
 along both pieces' own axes at its two ends. A jump to an unrelated blob of the
 same colour would lengthen the path and win the farthest-cell test; this is what
-keeps it out.
+keeps it out. A gap longer than LONG_GAP_CELLS needs both pieces long enough to show
+their direction: a seated wire under the wires laid along it later was traced out
+along its body to a speck near its groove, then 30 cells back under them to the bit
+seen at the sheath, and reported there — 300 px from its end.
 
 The tip itself is located on the image, not the mask: cellctl.vision.tip.
 """
@@ -47,6 +49,9 @@ COVERED_GAP_COS = math.cos(math.radians(60.0))
 MIN_WIRE_AREA_R2 = 6.0     # a piece of wire covers at least this many radii squared
 MIN_PATH_CELLS = 6.0       # a path from the sheath shorter than this found no wire
 START_CELLS = 18.0         # the search's first cell lies this near the sheath exit
+# a gap longer than this (160 px) is bridged only between two pieces long enough to
+# show their own directions: a speck is joined only across a shorter one
+LONG_GAP_CELLS = 20.0
 # a piece first seen this far from the exit may be where a wire covered from the sheath
 # on comes out (under cover all the way): about a wire's length (20 mm, 400 px here)
 FAR_START_CELLS = 56.0
@@ -159,6 +164,8 @@ def _bridge(pts, ia, ib, tree_a, cover, cover_labels) -> tuple[int, int, float] 
     axes = [x for x in (_end_axis(pts, ia, a), _end_axis(pts, ib, b)) if x is not None]
     if not axes and gap > OPEN_GAP_CELLS:
         return None     # two specks far apart: nothing says a wire runs between them
+    if len(axes) < 2 and gap > LONG_GAP_CELLS:
+        return None     # a speck far off: nothing says it is this wire's
     if any(abs(float(x @ v)) < min_cos for x in axes):
         return None
     return a, b, gap
@@ -205,37 +212,20 @@ def _reached_under_cover(core: np.ndarray, cover: np.ndarray, exit_xy) -> np.nda
 
 
 def _longest_path(graph, pts, starts, d2, cover):
-    """(length, farthest cell, predecessors) of the longest path from the starts
-    (cell, piece members) that may be the wire's start (`cover`: the cells reached
-    from the exit under cover, or None); None if none is. A cell's distance along the
-    wire is from its nearest start, each start at its own offset from the exit: a
-    piece the wire may start from is then never its far end, though bridges reach it
-    from the far side too (a seated wire under the wires laid along it later: the
-    path ran out along it, jumped back under them to the piece it began in, and ended
-    beside the sheath)."""
-    n = graph.shape[0]
-    firsts, offsets = [], []
+    """(length, farthest cell, predecessors) of the longest path from any of the
+    starts (cell, piece members) that may be the wire's start (`cover`: the cells
+    reached from the exit under cover, or None); None if none is."""
+    best = None
     for k, _ia in starts:
         offset = _start_offset(pts, k, math.sqrt(d2[k]), cover)
-        if offset is not None:
-            firsts.append(k)
-            offsets.append(max(offset, 1e-6))    # a zero weight would be no edge
-    if not firsts:
-        return None
-    # one search from a virtual cell n joined to every start at its offset
-    g = graph.tocoo()
-    rows = np.concatenate([g.row, np.full(len(firsts), n)])
-    cols = np.concatenate([g.col, np.array(firsts)])
-    costs = np.concatenate([g.data, np.array(offsets)])
-    joined = csr_matrix((costs, (rows, cols)), shape=(n + 1, n + 1))
-    dist, pred = dijkstra(joined, indices=n, return_predecessors=True)
-    dist, pred = dist[:n], pred[:n].copy()
-    pred[pred == n] = -9999            # the starts have no predecessor on the wire
-    reach = np.isfinite(dist)
-    if reach.sum() < 3:
-        return None
-    far = int(np.argmax(np.where(reach, dist, -1.0)))
-    return float(dist[far]), far, pred
+        if offset is None:
+            continue
+        dist, pred = dijkstra(graph, indices=k, return_predecessors=True)
+        reach = np.isfinite(dist)
+        far = int(np.argmax(np.where(reach, dist, -1.0)))
+        if reach.sum() >= 3 and (best is None or offset + dist[far] > best[0]):
+            best = (offset + float(dist[far]), far, pred)
+    return best
 
 
 def _pooled(m: np.ndarray) -> np.ndarray:
