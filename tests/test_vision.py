@@ -1,6 +1,7 @@
 """Vision on rendered frames of the simulated cell, and the tip estimator."""
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -463,7 +464,7 @@ def test_a_wire_not_found_is_searched_for_on_the_whole_frame_every_few_frames(cf
 # Red's mask (binned px, the whole-frame search's box), the other wires and the
 # gripper over it, and the sheath exit the search starts from, as the detector had
 # them on two frames of unseen cables (cellctl sim random --vision pipeline).
-DATA = __import__("pathlib").Path(__file__).parent / "data"
+DATA = Path(__file__).parent / "data"
 
 
 def _recorded_mask(name: str):

@@ -51,7 +51,7 @@ from cellctl.vision.colors import ColorTable, background_bgr, normalise_lut
 from cellctl.vision.lens import LensModel
 from cellctl.vision.occlusion import COVERED_END_CONFIDENCE, touches, under_another_wire
 from cellctl.vision.reuse import WindowMemo
-from cellctl.vision.tip import insulation_end
+from cellctl.vision.tip import STUB_CONFIDENCE, insulation_end
 from cellctl.vision.wire_end import CELL, free_end, lying_wires, wire_evidence
 
 NEAR_GRIPPER_WIDTHS = 2.0       # wire widths beyond the gripper's silhouette
@@ -615,8 +615,11 @@ class SteadySightings:
     frame shares — a covered end, a stub, a tip near the gripper (each x0.3, so at most
     0.3) — never does; a sighting elsewhere starts the count again."""
 
-    def __init__(self, n_wires: int, min_confidence: float, floor: float = 0.3,
-                 frames: int = 12, radius_px: float = 3.0):
+    # the most a tip scaled down for such a reason can have
+    UNSURE_FOR_GOOD = max(COVERED_END_CONFIDENCE, STUB_CONFIDENCE, NEAR_GRIPPER_CONFIDENCE)
+
+    def __init__(self, n_wires: int, min_confidence: float,
+                 floor: float = UNSURE_FOR_GOOD, frames: int = 12, radius_px: float = 3.0):
         self.min_confidence = min_confidence
         self.floor = floor
         self.frames = frames            # 0.2 s at 60 fps
