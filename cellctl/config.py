@@ -258,6 +258,10 @@ class ZenohConfig(_Strict):
     state_hz: Annotated[float, Field(ge=1, le=1000)] = 50.0
     control_hz: Annotated[float, Field(ge=1, le=1000)] = 100.0
     queue: Annotated[int, Field(ge=16, le=100000)] = 2048   # full: drop and count, never block
+    # SCHED_FIFO priority of the telemetry threads (Zenoh's own and ours), below the
+    # control loop's: they share a core with the vision process, which would otherwise
+    # hold a sample back for a scheduler slice (0: the normal scheduler)
+    sched_fifo_priority: Annotated[int, Field(ge=0, le=98)] = 10
 
 
 class ProductionConfig(_Strict):
@@ -378,6 +382,15 @@ class CellConfig(_Strict):
 
     # Not part of the file: where it was loaded from, to resolve relative paths.
     source_dir: str = Field(default=".", exclude=True)
+
+    @model_validator(mode="after")
+    def _telemetry_below_the_loop(self) -> CellConfig:
+        loop, tel = self.loop.sched_fifo_priority, self.zenoh.sched_fifo_priority
+        if loop > 0 and tel >= loop:
+            raise ValueError(f"zenoh.sched_fifo_priority ({tel}) must be below "
+                             f"loop.sched_fifo_priority ({loop}): telemetry must never "
+                             "delay a control tick")
+        return self
 
     def recipe_path(self, name: str | None = None) -> Path:
         return Path(self.source_dir) / self.recipes_dir / f"{name or self.recipe}.yaml"

@@ -20,14 +20,17 @@ from __future__ import annotations
 import atexit
 import contextlib
 import json
+import os
 import queue
 import threading
 import time
 from collections.abc import Callable
+from typing import TypeVar
 
 from cellctl.config import CellConfig
 
 SCHEMA = 1
+T = TypeVar("T")
 TOPICS = ("state", "control", "vision", "event", "cycle")
 
 
@@ -75,6 +78,38 @@ def _finite(v):
     return v
 
 
+def raise_this_thread(priority: int) -> str | None:
+    """SCHED_FIFO at `priority` for the calling thread alone (Linux schedules threads);
+    the reason where the kernel refuses, None where granted or not asked (0)."""
+    if priority <= 0:
+        return None
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, AttributeError) as e:
+        return str(e)
+    return None
+
+
+def at_priority(priority: int, fn: Callable[[], T]) -> tuple[T, str | None]:
+    """fn() run on a thread of its own at SCHED_FIFO `priority`, so that the threads it
+    starts inherit that scheduling; its value and the reason a refusal gave."""
+    box: dict = {}
+
+    def run() -> None:
+        box["refused"] = raise_this_thread(priority)
+        try:
+            box["value"] = fn()
+        except BaseException as e:  # re-raised in the caller's thread
+            box["error"] = e
+
+    t = threading.Thread(target=run, name="cellctl-zenoh-open")
+    t.start()
+    t.join()
+    if "error" in box:
+        raise box["error"]
+    return box["value"], box["refused"]
+
+
 class Telemetry:
     def __init__(self, cfg: CellConfig, log: Callable[[dict], None] = print):
         import zenoh
@@ -88,7 +123,14 @@ class Telemetry:
         self._stop = threading.Event()
         self._sup = None
         self._closed = False
-        self.session = zenoh.open(zenoh_config(cfg))
+        prio = cfg.zenoh.sched_fifo_priority
+        # Zenoh's runtime threads are spawned by the thread that opens the session and
+        # inherit its scheduling: open it from one at the telemetry priority
+        self.session, refused = at_priority(prio, lambda: zenoh.open(zenoh_config(cfg)))
+        if refused:
+            log({"event": "warning", "message": f"telemetry at the normal scheduler: "
+                 f"SCHED_FIFO {prio} refused ({refused}); a sample may wait for the "
+                 "vision process's slice"})
         # DROP (zenoh's default for put, said here): a congested link loses samples, it
         # never makes the publisher wait
         self._pubs = {t: self.session.declare_publisher(
@@ -131,6 +173,7 @@ class Telemetry:
 
     # ---- threads ---------------------------------------------------------------------
     def _publish_loop(self) -> None:
+        raise_this_thread(self.cfg.zenoh.sched_fifo_priority)
         base = {"schema": SCHEMA, "line": self.cfg.cell.line, "cell": self.cfg.cell.name}
         while not self._stop.is_set():
             try:
@@ -146,6 +189,7 @@ class Telemetry:
                 self.log({"event": "warning", "message": f"zenoh {topic}: {e}"})
 
     def _sample_loop(self) -> None:
+        raise_this_thread(self.cfg.zenoh.sched_fifo_priority)
         z = self.cfg.zenoh
         state_dt, control_dt = 1.0 / z.state_hz, 1.0 / z.control_hz
         dt = min(state_dt, control_dt, 0.5 / self.cfg.camera.fps)

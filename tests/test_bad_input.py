@@ -139,6 +139,8 @@ def _cfg_with(tmp_path, root, base, *edits, recipe=None):
     ([], lambda r: r.replace("[538.0, 610.0]", "[531.0, 536.0]"), "grooves must be at least"),
     ([], lambda r: r.replace("[530.0, 665.0]", "[1530.0, 665.0]"),
      "wires.2.groove_px (green)"),
+    ([("multicast_scouting: false", "multicast_scouting: false\n  sched_fifo_priority: 80")],
+     None, "zenoh.sched_fifo_priority (80) must be below loop.sched_fifo_priority (80)"),
 ])
 def test_cross_field_problems_are_named(tmp_path, root, base, edits, recipe, says):
     with pytest.raises(ConfigError) as e:

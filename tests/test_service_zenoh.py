@@ -4,15 +4,20 @@
 from __future__ import annotations
 
 import collections
+import contextlib
 import json
+import os
+import subprocess
+import sys
 import threading
 import time
+from pathlib import Path
 
 import pytest
 import zenoh
 from service_util import Service
 
-from cellctl.telemetry import subscriber_config
+from cellctl.telemetry import raise_this_thread, subscriber_config
 
 
 @pytest.fixture(scope="module")
@@ -104,6 +109,54 @@ def test_events_and_cycles_are_published_as_they_happen(cells):
     assert kinds.count("seated") >= 4 and "grasped" in kinds and "home" in kinds
     assert len(cycles) == 1 and cycles[0]["order_id"] == "ZE"
     assert cycles[0]["outcome"] == "soldered" and cycles[0]["schema"] == 1
+
+
+ZENOH_RUNTIME_THREADS = ("app-", "net-", "acc-", "rx-", "tx-")   # zenoh's runtime names
+
+
+def _fifo_permitted() -> bool:
+    box: list[str | None] = []
+    t = threading.Thread(target=lambda: box.append(raise_this_thread(1)))
+    t.start()
+    t.join()
+    return box[0] is None
+
+
+def test_the_cells_zenoh_threads_run_at_the_telemetry_priority(cells):
+    """Zenoh's runtime threads inherit the scheduling of the thread that opened the
+    session: the telemetry opens it from one at zenoh.sched_fifo_priority (10), so a
+    sample is not held behind the vision process's scheduler slice."""
+    a, _ = cells
+    if not _fifo_permitted():
+        pytest.skip("SCHED_FIFO is refused here: the service runs its telemetry at the "
+                    "normal scheduler with a warning")
+    threads = {}
+    for tid in os.listdir(f"/proc/{a.proc.pid}/task"):
+        with contextlib.suppress(FileNotFoundError):
+            comm = Path(f"/proc/{a.proc.pid}/task/{tid}/comm").read_text().strip()
+            if comm.startswith(ZENOH_RUNTIME_THREADS):
+                threads[comm] = (os.sched_getscheduler(int(tid)),
+                                 os.sched_getparam(int(tid)).sched_priority)
+    assert {c.split("-")[0] for c in threads} >= {"app", "net", "acc", "rx", "tx"}, threads
+    assert set(threads.values()) == {(os.SCHED_FIFO, 10)}, threads
+
+
+def test_the_state_probe_measures_a_cell_from_its_own_process(cells):
+    """`bench service`'s subscriber (cellctl/bench/state_probe.py): a process of its own
+    that reports how old each `state` sample is, tick → subscriber."""
+    a, _ = cells
+    probe = subprocess.Popen([sys.executable, "-m", "cellctl.bench.state_probe",
+                              a.zenoh_endpoint, "cellctl/line1/cellA/state", "10"],
+                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    assert json.loads(probe.stdout.readline()) == {"event": "subscribed"}
+    time.sleep(1.5)
+    out, _ = probe.communicate(timeout=30)
+    res = json.loads(out.strip().splitlines()[-1])
+    assert res["samples"] >= 0.7 * 50 * 1.5, res          # state at ≥ 50 Hz
+    # ages are positive and ordered: tick, then the sampler's read, then the put
+    assert 0 < res["from_put"]["p50"] <= res["from_sampling"]["p50"] <= res["p50"], res
+    assert res["p50"] < 1000, res
+    assert res["sched_fifo_priority"] in (0, 10)
 
 
 def test_line_network_example_configs_parse():

@@ -8,8 +8,10 @@ hand-off answered at once — measured from outside, as the line sees it:
 - the control loop's wake-up lateness in the same windows (its 1 µs histograms, read
   over REST at each window's edges), so the load's effect on the loop is seen in the
   same run;
-- Zenoh `state`: how long after the tick it describes a subscriber in this process
-  has it (the sample carries the tick's CLOCK_MONOTONIC time).
+- Zenoh `state`: how long after the tick it describes a subscriber in another process
+  has it (the sample carries the tick's CLOCK_MONOTONIC time), for two subscribers in
+  processes of their own (state_probe.py): one at the normal scheduler, one at the
+  telemetry's SCHED_FIFO priority.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from cellctl.config import load_config
 from cellctl.netutil import free_port
 from cellctl.runtime.channels import HIST_BINS
 from cellctl.runtime.histogram import hist_stats
@@ -45,34 +48,32 @@ def _pct(a, qs=(50, 99)) -> dict:
     return {f"p{q}": round(float(np.percentile(a, q)), 3) for q in qs}
 
 
-class _StateLatency:
-    def __init__(self, endpoint: str, key: str):
-        import zenoh
+class _StateProbe:
+    """A state_probe.py process: subscribed when constructed, its figures at finish()."""
 
-        from cellctl.telemetry import subscriber_config
+    def __init__(self, endpoint: str, key: str, sched_fifo_priority: int):
+        self.proc = subprocess.Popen([sys.executable, "-m", "cellctl.bench.state_probe",
+                                      endpoint, key, str(sched_fifo_priority)],
+                                     stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+        line = self.proc.stdout.readline()
+        if not line:
+            raise RuntimeError("bench service: the Zenoh state probe did not start")
 
-        self.samples_ms: list[float] = []
-        self.transport_ms: list[float] = []
-        self.put_ms: list[float] = []
-        self.session = zenoh.open(subscriber_config([endpoint]))
-        self.sub = self.session.declare_subscriber(key, self._on)
+    def finish(self) -> dict:
+        out, _ = self.proc.communicate(timeout=30)
+        return json.loads(out.strip().splitlines()[-1])
 
-    def _on(self, sample) -> None:
-        now = time.monotonic()
-        d = json.loads(sample.payload.to_string())
-        self.samples_ms.append((now - d["wall_mono_s"]) * 1e3)
-        self.transport_ms.append((now - d["sampled_mono_s"]) * 1e3)
-        self.put_ms.append((now - d["put_mono_s"]) * 1e3)
-
-    def close(self) -> None:
-        self.sub.undeclare()
-        self.session.close()
+    def kill(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait()
 
 
 def run(config_path: str, cables: int = 200, rate_hz: float = 200.0, window_s: float = 30.0,
         first_seed: int = 1) -> dict:
     import httpx
 
+    telemetry_priority = load_config(config_path).zenoh.sched_fifo_priority
     token = secrets.token_urlsafe(24)
     api, zport = free_port(), free_port()
     env = {k: v for k, v in os.environ.items() if not k.startswith("CELLCTL__")}
@@ -88,31 +89,34 @@ def run(config_path: str, cables: int = 200, rate_hz: float = 200.0, window_s: f
                                  config_path, "--data-dir", str(Path(tmp) / "data"),
                                  "--first-seed", str(first_seed)], env=env,
                                 stdout=out, stderr=err)
-        zl = None
+        probes: dict[str, _StateProbe] = {}
+        zenoh_ms: dict[str, dict] = {}
         try:
             c = httpx.Client(base_url=url, headers={"Authorization": f"Bearer {token}"},
                              timeout=10.0)
             _wait_ready(c, proc)
-            zl = _StateLatency(f"tcp/127.0.0.1:{zport}", "cellctl/*/*/state")
+            endpoint, key = f"tcp/127.0.0.1:{zport}", "cellctl/*/*/state"
+            probes["plain"] = _StateProbe(endpoint, key, 0)
+            probes["at_priority"] = _StateProbe(endpoint, key, telemetry_priority)
             time.sleep(2.0)                                  # the subscriber has met the cell
             r = c.post("/production/start", json={"order_id": "bench", "count": cables})
             if r.status_code != 202:
                 raise RuntimeError(f"bench service: the order was refused: {r.text}")
             windows = _alternate(c, url, token, rate_hz, window_s)
+            zenoh_ms = {name: p.finish() for name, p in probes.items()}
             _, items = _all_cycles(c)
             c.close()
         finally:
-            if zl is not None:
-                zl.close()
+            for p in probes.values():
+                p.kill()
             proc.send_signal(signal.SIGTERM)
             proc.wait(30)
             err.close()
             out.close()
         wire_out = _done_with_a_wire_out(Path(tmp) / "stdout.txt")
-    res = _summary(cables, items, windows, zl.samples_ms if zl else [],
-                   zl.transport_ms if zl else [], rate_hz)
+    res = _summary(cables, items, windows, rate_hz)
     res["done_with_a_wire_out"] = wire_out
-    res["zenoh_state_ms"]["from_put"] = _pct(zl.put_ms if zl else [], (50, 99))
+    res["zenoh_state_ms"] = zenoh_ms
     return res
 
 
@@ -185,8 +189,7 @@ def _all_cycles(c) -> tuple[int, list[dict]]:
             return page["total"], items
 
 
-def _summary(cables: int, items: list[dict], w: dict, zenoh_ms: list[float],
-             transport_ms: list[float], rate_hz: float) -> dict:
+def _summary(cables: int, items: list[dict], w: dict, rate_hz: float) -> dict:
     outcomes = {k: sum(i["outcome"] == k for i in items) for k in ("soldered", "rejected",
                                                                     "aborted")}
     span = (items[-1]["finished_unix"] - items[0]["started_unix"]) if items else float("nan")
@@ -210,8 +213,6 @@ def _summary(cables: int, items: list[dict], w: dict, zenoh_ms: list[float],
                  "latency_ms": _pct(load["lat"], (50, 99, 99.9))},
         "loop_lateness": {"with_rest_load": hist_stats(load["hist"]),
                           "without": hist_stats(w["idle"]["hist"])},
-        "zenoh_state_ms": {**_pct(zenoh_ms, (50, 99)), "samples": len(zenoh_ms),
-                           "from_sampling": _pct(transport_ms, (50, 99))},
     }
 
 
@@ -223,7 +224,7 @@ def _rate_in(items: list[dict], spans: list[tuple[float, float]]) -> float | Non
 
 
 def render(res: dict) -> str:
-    r, z, lo = res["rest"], res["zenoh_state_ms"], res["loop_lateness"]
+    r, lo = res["rest"], res["loop_lateness"]
 
     def late(d):
         return (f"p50 {d['p50_us']} µs  p99 {d['p99_us']} µs  p99.9 {d['p999_us']} µs  "
@@ -246,11 +247,17 @@ def render(res: dict) -> str:
         f"p99.9 {r['latency_ms']['p99.9']} ms",
         f"loop with REST load:    {late(lo['with_rest_load'])}",
         f"loop without REST load: {late(lo['without'])}",
-        f"Zenoh state, tick → subscriber: p50 {z['p50']} ms  p99 {z['p99']} ms "
-        f"({z['samples']} samples); sampled → subscriber: p50 {z['from_sampling']['p50']} ms "
-        f"p99 {z['from_sampling']['p99']} ms; put → subscriber: p50 {z['from_put']['p50']} "
-        f"ms p99 {z['from_put']['p99']} ms",
+        *[_zenoh_line(name, z) for name, z in res["zenoh_state_ms"].items()],
     ])
+
+
+def _zenoh_line(name: str, z: dict) -> str:
+    who = (f"subscriber at SCHED_FIFO {z['sched_fifo_priority']}" if z["sched_fifo_priority"]
+           else "subscriber at the normal scheduler")
+    return (f"Zenoh state, tick → {who}: p50 {z['p50']} ms  p99 {z['p99']} ms "
+            f"({z['samples']} samples); sampled → subscriber: p50 {z['from_sampling']['p50']} "
+            f"ms p99 {z['from_sampling']['p99']} ms; put → subscriber: p50 "
+            f"{z['from_put']['p50']} ms p99 {z['from_put']['p99']} ms")
 
 
 __all__ = ["render", "run"]
