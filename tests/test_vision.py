@@ -271,6 +271,29 @@ def test_estimator_goes_stale_and_follows_a_carried_wire():
     assert abs(pos[0][0] - (400.0 + 200.0 + 5.0)) < 1.5
 
 
+def test_sightings_held_back_far_off_do_not_keep_the_old_place_fresh():
+    """Unseen cable 198: Red pulled out of its groove was seen 120 px away, now and
+    then, while nothing was seen at its groove any more. Each sighting held back at the
+    gate kept the old place 'seen', and the controller grasped Red at its groove —
+    where it no longer was. The old place now goes stale; three sightings that agree
+    start the track where the wire is."""
+    est = TipEstimator(1, 1 / 60, stale_frames=6)
+    for k in range(5):
+        est.update(k / 60, [[531.0, 535.0]])               # seated, seen in its groove
+    t = 5 / 60
+    for k, t_k in enumerate((t + 0.2, t + 0.33, t + 0.35)):    # out there, now and then
+        est.update(t_k, [[615.0, 450.0]])
+        pos, _ = est.predict(t_k + 0.001)
+        if k < 2:
+            assert math.isnan(pos[0][0]), k     # not where it was, not yet where it is
+    assert pos[0] == pytest.approx([615.0, 450.0])
+    # one misread among sightings in place is still ignored, and the track kept fresh
+    est = TipEstimator(1, 1 / 60, stale_frames=6)
+    for k in range(12):
+        est.update(k / 60, [[615.0, 450.0] if k == 6 else [531.0, 535.0]])
+    assert est.predict(12 / 60)[0][0] == pytest.approx([531.0, 535.0])
+
+
 def _carrying(est, t_end, tip_at, at_jaws_every=0, misread=None):
     """The gripper moving at 1000 px/s; a frame every 17 ms, 15 ms old, giving
     `tip_at(t)` (a sighting in the jaws every `at_jaws_every` frames, a misread

@@ -155,8 +155,11 @@ class TipEstimator:
                 if rx * rx + ry * ry > self.gate * self.gate and i != self.carrier:
                     if self._jump_confirmed(i, zx, zy):
                         p[0], p[1], v[0], v[1] = zx, zy, 0.0, 0.0
-                        self.t_meas[i] = t_capture
-                    self.t_seen[i] = t_capture
+                        self.t_meas[i] = self.t_seen[i] = t_capture
+                    # a sighting held back is no sighting of the track: it must not keep
+                    # an old place fresh, or the controller goes to grasp a wire there
+                    # while it is seen elsewhere (unseen cable 198: pulled out of its
+                    # groove, seen 120 px away, grasped at its groove)
                     continue
                 self._jump[i] = None
                 if stale:
