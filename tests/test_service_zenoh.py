@@ -141,6 +141,25 @@ def test_the_cells_zenoh_threads_run_at_the_telemetry_priority(cells):
     assert set(threads.values()) == {(os.SCHED_FIFO, 10)}, threads
 
 
+def test_no_thread_of_the_service_runs_on_the_loops_core(cells):
+    """Every thread of the service process (uvicorn's, Zenoh's, the supervisor's) is kept
+    off the control loop's core, not only the one that started the control process: on
+    a kernel without preemption their system calls there would delay the loop's
+    wake-up."""
+    a, _ = cells
+    if (os.cpu_count() or 1) < 2:
+        pytest.skip("one core: nowhere else to run")
+    loop_core = (os.cpu_count() or 1) - 1          # cell A's loop.cpu: the default
+    tids = [int(t) for t in os.listdir(f"/proc/{a.proc.pid}/task")]
+    assert len(tids) > 5
+    on_loop_core = []
+    for tid in tids:
+        with contextlib.suppress(ProcessLookupError):
+            if loop_core in os.sched_getaffinity(tid):
+                on_loop_core.append(Path(f"/proc/{a.proc.pid}/task/{tid}/comm").read_text())
+    assert on_loop_core == []
+
+
 def test_the_state_probe_measures_a_cell_from_its_own_process(cells):
     """`bench service`'s subscriber (cellctl/bench/state_probe.py): a process of its own
     that reports how old each `state` sample is, tick → subscriber."""

@@ -127,13 +127,24 @@ def loop_cpu(cpu: int | None) -> int:
 
 
 def keep_off_cpu(cpu: int) -> bool:
-    """Move this process off the control loop's core (its caches stay the loop's);
-    False where there is no other core or the kernel refuses."""
+    """Move this process off the control loop's core: every thread it has (Linux sets
+    affinity per thread, and a thread started earlier — uvicorn's, Zenoh's — would
+    stay free to run there), and so every thread they start later. On a kernel without
+    preemption (this VM's: "Dynamic Preempt: none") a system call of another thread on
+    that core delays the loop's wake-up until it returns. False where there is no
+    other core or the kernel refuses."""
     others = set(range(os.cpu_count() or 1)) - {cpu}
     if not others:
         return False
     try:
-        os.sched_setaffinity(0, others)
+        tids = [int(t) for t in os.listdir("/proc/self/task")]
     except OSError:
-        return False
+        tids = [0]
+    for tid in tids:
+        try:
+            os.sched_setaffinity(tid, others)
+        except ProcessLookupError:
+            continue                     # the thread ended meanwhile
+        except OSError:
+            return False
     return True

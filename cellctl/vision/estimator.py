@@ -7,7 +7,10 @@ the latency is compensated rather than seen as lag (docs/design.md 7). A detecti
 than `gate_px` from the prediction is held back: something may be covering part of
 the wire (another wire carried across it, the gripper). Only when `confirm_frames`
 detections in a row agree on the new place is the track restarted there (the wire
-really moved: it slipped, escaped, or was pulled). A track gone stale keeps the
+really moved: it slipped, escaped, or was pulled). A sighting held back does not
+count as a sighting of the track: with nothing seen where it was, the old place goes
+stale, so the controller does not go to grasp the wire there while it is seen
+elsewhere. A track gone stale keeps the
 place it was last measured at for this test: a wire lost for a while (a seated one
 under wires laid over it later) is not moved by one confident misreading either.
 A wire not detected in `stale_frames` consecutive frames is reported as NaN; until
