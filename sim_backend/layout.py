@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -24,11 +25,19 @@ class WireLayout:
     segment_m: float
 
     def points(self) -> np.ndarray:
-        """Joint positions along the chain, base first, tip last: (segments + 1, 2)."""
+        """Joint positions along the chain, base first, tip last: (segments + 1, 2);
+        read-only, worked out once (the layout's rejection sampling asks for them tens
+        of thousands of times a cable)."""
+        return self._points
+
+    @cached_property
+    def _points(self) -> np.ndarray:
         p = [np.array(self.base_xy)]
         for a in self.angles:
             p.append(p[-1] + self.segment_m * np.array([math.cos(a), math.sin(a)]))
-        return np.array(p)
+        pts = np.array(p)
+        pts.flags.writeable = False
+        return pts
 
     @property
     def tip_xy(self) -> np.ndarray:

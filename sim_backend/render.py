@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import cv2
 import numpy as np
@@ -193,13 +194,7 @@ class CameraRenderer:
         """The table, the fixture, the sheath and the distractors, drawn in pinhole
         pixels and then seen through the lens."""
         L, st = self.light, self.style
-        img = np.empty((self.h, self.w, 3), np.float32)
-        # table with a soft lighting gradient (brighter top-left)
-        yy, xx = np.mgrid[0:self.h, 0:self.w].astype(np.float32)
-        shade = 1.08 - 0.16 * (xx / self.w * 0.6 + yy / self.h * 0.4)
-        img[:] = np.array(L.table_bgr, np.float32)
-        img *= shade[..., None]
-        img = img.clip(0, 255).astype(np.uint8)
+        img = _lit_table(self.h, self.w, tuple(L.table_bgr)).copy()
         grooves = np.array([w.groove_px for w in self.recipe.wires])
         # the groove fixture: a dark anodised plate around the grooves, with slots
         plate, slot = st.fixture
@@ -407,3 +402,18 @@ def _distance_to_polyline(p: np.ndarray, line: np.ndarray) -> float:
     t = np.clip(np.einsum("ij,ij->i", p - a, ab) / np.maximum(
         np.einsum("ij,ij->i", ab, ab), 1e-12), 0.0, 1.0)
     return float(np.min(np.linalg.norm(a + t[:, None] * ab - p, axis=1)))
+
+
+@lru_cache(maxsize=8)
+def _lit_table(h: int, w: int, table_bgr: tuple) -> np.ndarray:
+    """The table under its soft lighting gradient (brighter top-left), read-only: the
+    same for every cable of a lighting, and a third of a new scene's set-up time when
+    worked out anew (full-frame float arithmetic)."""
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    shade = 1.08 - 0.16 * (xx / w * 0.6 + yy / h * 0.4)
+    img = np.empty((h, w, 3), np.float32)
+    img[:] = np.array(table_bgr, np.float32)
+    img *= shade[..., None]
+    out = img.clip(0, 255).astype(np.uint8)
+    out.flags.writeable = False
+    return out
