@@ -33,6 +33,7 @@ from cellctl.config import load_config
 from cellctl.netutil import free_port
 from cellctl.runtime.channels import HIST_BINS
 from cellctl.runtime.histogram import hist_stats
+from cellctl.runtime.rt import keep_off_cpu, loop_cpu
 
 
 def _hist(d: dict) -> np.ndarray:
@@ -73,7 +74,12 @@ def run(config_path: str, cables: int = 200, rate_hz: float = 200.0, window_s: f
         first_seed: int = 1) -> dict:
     import httpx
 
-    telemetry_priority = load_config(config_path).zenoh.sched_fifo_priority
+    cfg = load_config(config_path)
+    telemetry_priority = cfg.zenoh.sched_fifo_priority
+    # The bench's own processes (this one, the REST load, the Zenoh probes) keep off the
+    # control loop's core, as other programs on a cell PC should (docs/runtime.md); the
+    # service they start puts its control process there itself.
+    keep_off_cpu(loop_cpu(cfg.loop.cpu))
     token = secrets.token_urlsafe(24)
     api, zport = free_port(), free_port()
     env = {k: v for k, v in os.environ.items() if not k.startswith("CELLCTL__")}
