@@ -29,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from cellctl.bench.stats import percentiles
 from cellctl.config import load_config
 from cellctl.netutil import free_port
 from cellctl.runtime.channels import HIST_BINS
@@ -41,12 +42,6 @@ def _hist(d: dict) -> np.ndarray:
     for k, v in d["lateness_hist"].items():
         h[int(k)] = v
     return h
-
-
-def _pct(a, qs=(50, 99)) -> dict:
-    if len(a) == 0:
-        return {f"p{q}": None for q in qs}
-    return {f"p{q}": round(float(np.percentile(a, q)), 3) for q in qs}
 
 
 class _StateProbe:
@@ -205,9 +200,9 @@ def _summary(cables: int, items: list[dict], w: dict, rate_hz: float) -> dict:
     return {
         "bench": "service", "cables": len(items), "ordered": cables, "outcomes": outcomes,
         "cables_per_hour": round(len(items) / span * 3600, 1) if items else None,
-        "cycle_time_s": {**{k: round(v, 3) for k, v in _pct(ct, (50, 95)).items()},
+        "cycle_time_s": {**{k: round(v, 3) for k, v in percentiles(ct, (50, 95)).items()},
                          "mean": round(float(np.mean(ct)), 3)} if ct else None,
-        "between_cables_s": _pct(gaps, (50, 99)),
+        "between_cables_s": percentiles(gaps, (50, 99)),
         "cables_per_hour_by_window": {k: _rate_in(items, w[k]["spans"])
                                       for k in ("load", "idle")},
         "not_soldered": [{"cable_id": i["cable_id"], "seed": i["seed"], "outcome": i["outcome"],
@@ -216,7 +211,7 @@ def _summary(cables: int, items: list[dict], w: dict, rate_hz: float) -> dict:
         "rest": {"target_rate_hz": rate_hz,
                  "rate_hz": round(float(np.median(load["rate"])), 1) if load["rate"] else None,
                  "requests": len(load["lat"]), "errors": load["errors"],
-                 "latency_ms": _pct(load["lat"], (50, 99, 99.9))},
+                 "latency_ms": percentiles(load["lat"], (50, 99, 99.9))},
         "loop_lateness": {"with_rest_load": hist_stats(load["hist"]),
                           "without": hist_stats(w["idle"]["hist"])},
     }

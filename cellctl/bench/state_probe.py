@@ -18,15 +18,8 @@ import json
 import sys
 import time
 
-import numpy as np
-
+from cellctl.bench.stats import percentiles
 from cellctl.telemetry import at_priority, raise_this_thread, subscriber_config
-
-
-def _pct(a: list[float]) -> dict:
-    if not a:
-        return {"p50": None, "p99": None}
-    return {f"p{q}": round(float(np.percentile(a, q)), 3) for q in (50, 99)}
 
 
 class StateLatency:
@@ -56,9 +49,9 @@ class StateLatency:
 
     def latency(self) -> dict:
         """Tick → subscriber, the sampler's read → subscriber, put → subscriber (ms)."""
-        return {**_pct(self.tick_ms), "samples": len(self.tick_ms),
+        return {**percentiles(self.tick_ms), "samples": len(self.tick_ms),
                 "sched_fifo_priority": 0 if self.refused else self.priority,
-                "from_sampling": _pct(self.sampled_ms), "from_put": _pct(self.put_ms)}
+                "from_sampling": percentiles(self.sampled_ms), "from_put": percentiles(self.put_ms)}
 
     def close(self) -> None:
         self.sub.undeclare()
