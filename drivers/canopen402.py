@@ -464,8 +464,10 @@ class Canopen402(MotionDriver):
             q[i] = pos * self._k[i]
             if p2 is not None:
                 qd[i] = p2[1] * self._k[i]
-                ahead = now - t_sample
-                if 0.0 < ahead <= self.extrapolate_s:
+                # clamped, not dropped, beyond extrapolate_s: dropping it would step the
+                # position back by qd·extrapolate_s the moment the link falls behind
+                ahead = min(now - t_sample, self.extrapolate_s)
+                if ahead > 0.0:
                     q[i] += qd[i] * ahead
             if sw & SW_FAULT:
                 flags |= MotionFault.DRIVE_FAULT

@@ -118,6 +118,27 @@ def test_commissioning_reads_everything_back_and_enables(cell):
         m.cleanup()
 
 
+def test_the_position_is_carried_forward_by_velocity_at_most_extrapolate_s(cell):
+    """A link that falls behind: the newest position, carried forward by the drive's
+    velocity over its age, and no farther than extrapolate_s — never stepped back."""
+    m = master(cell, extrapolate_s=0.02, stale_s=1.0)
+    m.configure()
+    m.activate()
+    try:
+        cycle(m, 60, tau=(2.0, 0.0, 0.0))
+        time.sleep(0.003)                      # the last SYNC's TPDOs are in
+        near = m.read(0.0).q[0]
+        time.sleep(0.06)                       # no SYNC for well over extrapolate_s
+        far = m.read(0.0)
+        time.sleep(0.03)
+        later = m.read(0.0).q[0]
+        assert far.qd[0] > 0.0
+        assert far.q[0] > near                  # carried forward, not stepped back
+        assert later == pytest.approx(far.q[0], abs=1e-12)   # and held at the bound
+    finally:
+        m.cleanup()
+
+
 def test_a_drive_that_refuses_a_value_fails_configure_by_name(cell):
     cell.drives[1].refuse.add((0x6060, 0))
     with pytest.raises(DriverConfigError, match=r"node 2: 0x6060:0 = 10: refused"):
