@@ -32,10 +32,10 @@ hil: $(STAMP)
 	  srv=$$!; trap "kill $$srv 2>/dev/null" EXIT; sleep 3; \
 	  $(VENV)/bin/cellctl run --config config/hil.yaml --cables 1 --first-seed 0
 
-# Experiment 1 over HIL as a test: bound to the machine's timing (two cores shared by the
-# loop, the detector, the renderer and the emulated devices), so not part of `make test`.
+# The hardware-in-the-loop tests alone (they are part of `make test` too): commissioning
+# over the link between processes, the camera in shared memory, experiment 1 over HIL.
 test-hil: $(STAMP)
-	CELLCTL_HIL_EXP1=1 $(PY) -m pytest -q tests/test_hil.py
+	$(PY) -m pytest -q tests/test_hil.py
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .

@@ -108,9 +108,6 @@ def test_the_server_reports_the_worlds_events_at_exit(tmp_path):
     assert ev["disturbance"].startswith("green pulled out") and ev["seated"] == [False] * 4
 
 
-@pytest.mark.skipif(os.environ.get("CELLCTL_HIL_EXP1") != "1",
-                    reason="timing-bound on a 2-core machine (14/14 alone, failed once inside "
-                    "the full suite): `make test-hil` runs it")
 def test_experiment_1_over_hil_succeeds():
     """The paper's experiment 1 through the real cell's code path (canopen402, cia401,
     the shm camera, the control and vision processes) against the HIL server: every
