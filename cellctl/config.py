@@ -142,8 +142,11 @@ class GripperLogicConfig(_Strict):
     grasp_behind_m: NonNegFloat = 0.0
     seat_tol_px: PositiveFloat = 4.0  # release when the held wire is this near its groove
     # a seated wire seen farther than this from its groove for escape_window_s is not
-    # in it (released short, the groove did not take it): taken again (0: only eq. (7))
-    seat_check_px: NonNegFloat = 12.0
+    # in it (released short, the groove did not take it): taken again (0: only eq. (7)).
+    # Above the seated tip's give plus the detector's error on it (black in a black
+    # slot: 0.35 mm + up to 0.3 mm, read 11-14 px off while seated), below the groove's
+    # mouth (1 mm: a wire farther out is not taken)
+    seat_check_px: NonNegFloat = 16.0
     lost_window_s: NonNegFloat = 0.05  # w_i must stay < 0.5 this long to call the wire lost
     escape_window_s: NonNegFloat = 0.03  # a_j must stay > 0.5 this long to call it escaped
     max_regrasps: Annotated[int, Field(ge=0)] = 5  # losses of one wire before a fault

@@ -117,6 +117,47 @@ def test_a_tip_at_the_image_edge_is_tracked_in_its_clipped_window(cfg):
     assert math.hypot(tips[3].x - u, tips[3].y - v) < 1.5
 
 
+def test_a_tracked_end_under_another_wire_is_looked_for_beyond_it(cfg):
+    """Unseen cable 57070: Green, seated, was pulled out of its groove under Black;
+    tracked where it was seated, its window showed it running under Black and the end
+    there (0.3, never sure) stood for good while its own end lay 100 px on, in the
+    open, where the whole-frame search found it at 0.84. A tracked end under another
+    wire is looked for on the whole frame every COVERED_SEARCH_EVERY frames."""
+    from scenes import scene
+
+    from cellctl.vision.pipeline import COVERED_SEARCH_EVERY
+
+    recipe, world, r, f = scene(cfg, 1)
+    truth, i = f.truth.tips_px, 1
+    body = r.camera.project(np.column_stack([world.wire_points_xy(i),
+                                             np.full(len(world.wire_points_xy(i)), 0.0005)]))
+
+    def detector():
+        d = WireDetector(ColorTable.from_recipe(recipe), "BayerBG8",
+                         sheath_px=cfg.sim.sheath_exit_px)
+        d.detect(f.image)
+        return d
+
+    def off(t):
+        return math.hypot(t.x - truth[i][0], t.y - truth[i][1])
+
+    # a place on White's body where its window shows it running under another wire
+    for p in body[2:-2]:
+        predicted = truth.copy()
+        predicted[i] = p
+        det = detector()
+        seq = [det.detect(f.image, predicted=predicted)[i]
+               for _ in range(2 * COVERED_SEARCH_EVERY + 1)]
+        if seq[1].visible and seq[1].covered and off(seq[1]) > 40.0:
+            break
+    else:
+        pytest.fail("no place on White's body under another wire")
+    at_end = [t.visible and off(t) < 3.0 and t.confidence >= 0.5 for t in seq]
+    assert at_end == [k % COVERED_SEARCH_EVERY == 0 for k in range(len(seq))]
+    assert all(t.covered and t.confidence < 0.5 for t, e in zip(seq, at_end, strict=True)
+               if not e)
+
+
 def test_a_hidden_wire_is_not_visible_rather_than_guessed(cfg):
     recipe = cfg.load_recipe()
     layout = build("random", cfg, recipe, 2).layout
@@ -525,6 +566,19 @@ def test_a_wire_covered_from_the_sheath_to_near_its_end_is_found():
     assert 280.0 <= ex <= 305.0 and 205.0 <= ey <= 235.0      # Red's visible end
 
 
+def test_a_wire_under_another_at_a_slant_is_followed_to_its_end():
+    """Unseen cable 1000, at home: Red, pulled out of its groove, lies loose with Green
+    over it at a slant. The nearest cells of its two pieces are corners of the slanted
+    cut, and the chord between them ran 63° and 69° off the pieces' axes: no bridge,
+    Red read at the crossing (0.41, never sure) for good, and the cell went home with
+    it out. From centre line to centre line the gap runs 32° and 37° off them."""
+    from cellctl.vision.wire_end import free_end
+
+    mask, start, cover = _recorded_mask("red_under_green_at_a_slant.npz")
+    (ex, ey), _back = free_end(mask, start, cover)
+    assert 135.0 <= ex <= 155.0 and 245.0 <= ey <= 270.0      # Red's end, not (145, 177)
+
+
 def test_an_end_seen_only_as_a_stub_is_unsure():
     """Cable 51089: seated Red under Green laid over it showed a stub of 2 radii above
     Green; its axis came from the stub's outline (80° off), the tip 12 px into the
@@ -554,8 +608,8 @@ def test_an_unsure_tip_steady_in_one_place_counts_for_a_seated_wire():
     """Cables 52030, 52051: Black pulled out of the jaws lay on the dark fixture, seen
     within a pixel every frame at 0.1-0.45 — never sure, so never given to the
     estimator for a wire taken for seated, and the cell went home with it out. Twelve
-    frames above 0.3 in one place count as sure; a covered end (at most 0.3) never
-    does, nor a sighting that moves."""
+    frames above 0.3 in one place (within 8 px) count as sure; a covered end (at most
+    0.3) never does, nor breaks the count; a sighting that moves never does."""
     from cellctl.vision.pipeline import SteadySightings, WireTip
 
     def run(confidences, step_px=0.0, strict=True):
@@ -572,3 +626,18 @@ def test_an_unsure_tip_steady_in_one_place_counts_for_a_seated_wire():
     assert not any(run([0.3, 0.27, 0.29] * 10))       # a covered end's confidence
     assert not any(run([0.4] * 30, step_px=4.0))      # a sighting that moves
     assert all(run([0.2] * 5, strict=False))          # never seen well: taken as it is
+
+    def alternating(c_off, off_px=14.0, jitter_px=2.0):
+        """Cable 1052: 0.45 at the end (within a few px), every other frame `c_off`
+        `off_px` away (a covered end is read a few px off the end)."""
+        steady = SteadySightings(1, min_confidence=0.5)
+        given = []
+        for k in range(40):
+            x = 630.0 + (off_px if k % 2 else jitter_px * (k % 4 == 0))
+            c = c_off if k % 2 else 0.45
+            given.append(math.isfinite(steady.rows([WireTip("black", x, 647.0, True, c)],
+                                                    [True])[0][0]))
+        return given
+
+    assert any(alternating(0.14))       # a covered end's misreads do not break the count
+    assert not any(alternating(0.40))   # two places above the floor: neither is steady

@@ -58,6 +58,9 @@ NEAR_GRIPPER_WIDTHS = 2.0       # wire widths beyond the gripper's silhouette
 NEAR_GRIPPER_CONFIDENCE = 0.3
 OWN_SIGHTING_FRAMES = 3         # the detector's own sighting stands in for a prediction
 LOST_SEARCH_EVERY = 4           # frames between whole-frame searches for a wire not found
+# frames between whole-frame searches for a wire tracked to an end under another wire,
+# when no other wire needs one (a search for another takes it along at once)
+COVERED_SEARCH_EVERY = 24
 # frames between two locations of the sheath exit on whole-frame searches: the cable
 # lies still while its wires are handled (a still image, predicted=None, locates it)
 SHEATH_EVERY = 30
@@ -74,6 +77,8 @@ class WireTip:
     # the wire's direction at its tip, a unit vector towards the tip (None: unknown)
     ux: float | None = None
     uy: float | None = None
+    # the end found runs on under another wire: the wire's own end may lie beyond it
+    covered: bool = False
 
     def as_json(self) -> dict:
         def r(v):
@@ -112,6 +117,7 @@ class WireDetector:
         n = len(colors.wires)
         self._seen: list[tuple[float, float, int] | None] = [None] * n   # x, y, frame
         self._missed_at: list[int | None] = [None] * n   # whole-frame search, not found
+        self._covered_searched = [-COVERED_SEARCH_EVERY] * n  # frame of the last look
         self._memo: list[WindowMemo | None] = [None] * n   # the last tracking window's tip
         self.timing_ms: dict[str, float] = {}
         self._sheath_at: int | None = None   # the frame the sheath exit was located on
@@ -121,6 +127,7 @@ class WireDetector:
         found, every tracking window's kept tip, and where its sheath lay."""
         self._seen = [None] * len(self._seen)
         self._missed_at = [None] * len(self._missed_at)
+        self._covered_searched = [-COVERED_SEARCH_EVERY] * len(self._covered_searched)
         self._memo = [None] * len(self._memo)
         self._sheath_at = None
 
@@ -175,16 +182,22 @@ class WireDetector:
             for i in todo:
                 tips[i] = WireTip(self.colors.wires[i].name, None, None, False, 0.0)
             todo = []
+        recheck = self._covered_due(tips, searching=bool(todo))
         t1 = time.perf_counter()
-        if todo:
+        if todo or recheck:
             if predicted is None:
                 self._sheath_at = None
-            full = self._reacquire(image, todo, g)
+            full = self._reacquire(image, todo + recheck, g)
             for i in todo:
                 tips[i] = full[i]
                 found = full[i].visible and not full[i].at_gripper
                 self._missed_at[i] = None if found else self._frame_no
-        self.last_reacquired = todo
+            for i in recheck:
+                self._covered_searched[i] = self._frame_no
+                f = full[i]
+                if f.visible and not f.at_gripper and f.confidence > tips[i].confidence:
+                    tips[i] = f
+        self.last_reacquired = sorted(todo + recheck)
         tips = [WireTip(t.color, None, None, False, 0.0) if t.at_gripper and i != held else t
                 for i, t in enumerate(tips)]
         if gripper_px is not None:
@@ -209,6 +222,20 @@ class WireDetector:
                     and self._frame_no - seen[2] <= OWN_SIGHTING_FRAMES):
                 out[i] = seen[:2]
         return out
+
+    def _covered_due(self, tips: list[WireTip | None], searching: bool) -> list[int]:
+        """The wires tracked to an end that runs on under another wire, due a look on
+        the whole frame: the wire may come out beyond it, its own end in the open
+        (unseen cable 57070: Green pulled out of its groove under Black, tracked at its
+        groove at 0.3 for good while its end lay 100 px on, found at 0.84 by the
+        whole-frame search). Along with a search for another wire (`searching`: the
+        frame is binned and segmented anyway), else every COVERED_SEARCH_EVERY frames:
+        most such ends are a seated wire's under the wires laid over it later, and a
+        search of its own for each made the closed loop ~10 % slower."""
+        return [i for i, t in enumerate(tips)
+                if t is not None and t.covered
+                and (searching
+                     or self._frame_no - self._covered_searched[i] >= COVERED_SEARCH_EVERY)]
 
     def _search_due(self, i: int) -> bool:
         """Whether wire i is due a whole-frame search: found by the last one, or not
@@ -348,11 +375,12 @@ class WireDetector:
                                      self.grip_r_bin + 1.5):
             return WireTip(name, 2.0 * (g[0] + ox) + 0.5, 2.0 * (g[1] + oy) + 0.5, True,
                            0.6 * conf, at_gripper=True)
-        if others is not None and under_another_wire(others, m, end.tx, end.ty, end.ux,
-                                                     end.uy, r, end.band_xs, end.band_ys):
+        covered = others is not None and under_another_wire(
+            others, m, end.tx, end.ty, end.ux, end.uy, r, end.band_xs, end.band_ys)
+        if covered:
             conf *= COVERED_END_CONFIDENCE
         return WireTip(name, 2.0 * (end.tx + ox) + 0.5, 2.0 * (end.ty + oy) + 0.5, True, conf,
-                       ux=end.ux, uy=end.uy)
+                       ux=end.ux, uy=end.uy, covered=covered)
 
     def _track(self, image, i: int, p, g) -> WireTip | None:
         if g is not None:
@@ -539,11 +567,12 @@ class WireDetector:
             if touches(end.band_xs, end.band_ys, g[0] - ox, g[1] - oy, rg + 1.5):
                 gx, gy = scale * g[0] + off, scale * g[1] + off
                 return WireTip(name, gx, gy, True, 0.6 * conf, at_gripper=True)
-        if others is not None and under_another_wire(others, m, end.tx, end.ty, end.ux,
-                                                     end.uy, r, end.band_xs, end.band_ys):
+        covered = others is not None and under_another_wire(
+            others, m, end.tx, end.ty, end.ux, end.uy, r, end.band_xs, end.band_ys)
+        if covered:
             conf *= COVERED_END_CONFIDENCE
         return WireTip(name, scale * (end.tx + ox) + off, scale * (end.ty + oy) + off, True,
-                       conf, ux=end.ux, uy=end.uy)
+                       conf, ux=end.ux, uy=end.uy, covered=covered)
 
 
 def _search_box(mask: np.ndarray, start, g, grip_r: float, pad: int) -> tuple[int, int, int, int]:
@@ -613,13 +642,17 @@ class SteadySightings:
     groove, then seen lying 110-150 px away, within a pixel, every frame). A frame
     counts towards it when its confidence is above `floor`: unsure for a reason every
     frame shares — a covered end, a stub, a tip near the gripper (each x0.3, so at most
-    0.3) — never does; a sighting elsewhere starts the count again."""
+    0.3) — never does, and does not break the count either (unseen cable 1052: Black
+    on the fixture, read 0.45 at its end and 0.14 a few pixels off, frame about frame,
+    and the cell went home with it out); a sighting above the floor more than
+    `radius_px` from the mean of those counted starts the count again (one edge on a
+    dark fixture gives the end within ±4 px, not one)."""
 
     # the most a tip scaled down for such a reason can have
     UNSURE_FOR_GOOD = max(COVERED_END_CONFIDENCE, STUB_CONFIDENCE, NEAR_GRIPPER_CONFIDENCE)
 
     def __init__(self, n_wires: int, min_confidence: float,
-                 floor: float = UNSURE_FOR_GOOD, frames: int = 12, radius_px: float = 3.0):
+                 floor: float = UNSURE_FOR_GOOD, frames: int = 12, radius_px: float = 8.0):
         self.min_confidence = min_confidence
         self.floor = floor
         self.frames = frames            # 0.2 s at 60 fps
@@ -639,10 +672,18 @@ class SteadySightings:
                 self._at[i], self._count[i] = None, 0
                 continue
             at = self._at[i]
-            if at is None or (t.x - at[0]) ** 2 + (t.y - at[1]) ** 2 > self.radius2:
+            away = at is None or (t.x - at[0]) ** 2 + (t.y - at[1]) ** 2 > self.radius2
+            if t.confidence <= self.floor:
+                if away:
+                    continue        # unsure for good, elsewhere: says nothing either way
+            elif away:
                 self._at[i], self._count[i] = (t.x, t.y), 0
             if self.floor < t.confidence < self.min_confidence:
-                self._count[i] += 1
+                # the place is the mean of the sightings counted: one edge on a dark
+                # fixture puts the end ±4 px from frame to frame
+                k = self._count[i] = self._count[i] + 1
+                ax, ay = self._at[i]
+                self._at[i] = (ax + (t.x - ax) / k, ay + (t.y - ay) / k)
             if self._count[i] >= self.frames:
                 held_to_sure[i] = False
         return measurement_rows(tips, self.min_confidence, held_to_sure)

@@ -127,14 +127,16 @@ def lying_wires(m: np.ndarray, r: float) -> np.ndarray:
     return np.where(small[labels], 0, m).astype(np.uint8)
 
 
-def _end_axis(pts: np.ndarray, members: np.ndarray, k: int) -> np.ndarray | None:
-    """Unit axis of a piece's cells within 4 cells of its cell k; None for a piece
+def _end_line(pts: np.ndarray, members: np.ndarray, k: int
+              ) -> tuple[np.ndarray, np.ndarray] | None:
+    """(centroid, unit axis) of a piece's cells within 4 cells of its cell k: a point
+    on the wire's centre line near that end, and its direction there; None for a piece
     too short to have one (a bit of wire seen between two covers)."""
     near = members[np.sum((pts[members] - pts[k]) ** 2, axis=1) <= 16.0]
     if len(near) < 3 or np.ptp(pts[members], axis=0).max() < 5:
         return None
-    _mx, _my, ux, uy = principal_axis(pts[near, 0], pts[near, 1])
-    return np.array([ux, uy])
+    mx, my, ux, uy = principal_axis(pts[near, 0], pts[near, 1])
+    return np.array([mx, my]), np.array([ux, uy])
 
 
 def _bridge(pts, ia, ib, tree_a, cover, cover_labels) -> tuple[int, int, float] | None:
@@ -152,21 +154,29 @@ def _bridge(pts, ia, ib, tree_a, cover, cover_labels) -> tuple[int, int, float] 
     a, b = int(ia[k[q]]), int(ib[q])
     if gap <= 1.5:
         return a, b, gap
-    min_cos = OPEN_GAP_COS
+    covered = _covered_line(pts[a], pts[b], cover)
     if gap > OPEN_GAP_CELLS:
-        min_cos = COVERED_GAP_COS
-        covered = _covered_line(pts[a], pts[b], cover)
         la = cover_labels[int(pts[a, 1]), int(pts[a, 0])]
         lb = cover_labels[int(pts[b, 1]), int(pts[b, 0])]
         if covered < 0.6 and not (covered >= 0.3 and la == lb and la > 0):
             return None
-    v = (pts[b] - pts[a]) / gap
-    axes = [x for x in (_end_axis(pts, ia, a), _end_axis(pts, ib, b)) if x is not None]
-    if not axes and gap > OPEN_GAP_CELLS:
+    # a wire may bend where something covers it, however short the cover
+    min_cos = COVERED_GAP_COS if gap > OPEN_GAP_CELLS or covered >= 0.6 else OPEN_GAP_COS
+    ends = [e for e in (_end_line(pts, ia, a), _end_line(pts, ib, b)) if e is not None]
+    if not ends and gap > OPEN_GAP_CELLS:
         return None     # two specks far apart: nothing says a wire runs between them
-    if len(axes) < 2 and gap > LONG_GAP_CELLS:
+    if len(ends) < 2 and gap > LONG_GAP_CELLS:
         return None     # a speck far off: nothing says it is this wire's
-    if any(abs(float(x @ v)) < min_cos for x in axes):
+    # The way the wire would run across the gap: from centre line to centre line. The
+    # nearest cells are corners of the cut where a wire crosses over at a slant, and
+    # the chord between them heads across the wire (unseen cable 1000: red under
+    # green, its two pieces at 63° and 69° to that chord, 32° and 37° to this one).
+    pa = ends[0][0] if ends and len(ends) == 2 else pts[a]
+    pb = ends[1][0] if ends and len(ends) == 2 else pts[b]
+    chord = pb - pa
+    length = float(np.hypot(chord[0], chord[1]))
+    v = chord / length if length > 0.5 else (pts[b] - pts[a]) / gap
+    if any(abs(float(axis @ v)) < min_cos for _c, axis in ends):
         return None
     return a, b, gap
 
