@@ -608,8 +608,9 @@ def test_an_unsure_tip_steady_in_one_place_counts_for_a_seated_wire():
     """Cables 52030, 52051: Black pulled out of the jaws lay on the dark fixture, seen
     within a pixel every frame at 0.1-0.45 — never sure, so never given to the
     estimator for a wire taken for seated, and the cell went home with it out. Twelve
-    frames above 0.3 in one place (within 8 px) count as sure; a covered end (at most
-    0.3) never does, nor breaks the count; a sighting that moves never does."""
+    frames above 0.35 in one place (within 8 px) count as sure; a covered end (at most
+    0.3) or a sliver beside a cover (~0.31) never does, nor breaks the count; a sighting
+    that moves never does."""
     from cellctl.vision.pipeline import SteadySightings, WireTip
 
     def run(confidences, step_px=0.0, strict=True):
@@ -620,10 +621,11 @@ def test_an_unsure_tip_steady_in_one_place_counts_for_a_seated_wire():
             given.append(math.isfinite(steady.rows([tip], [strict])[0][0]))
         return given
 
-    noisy = [0.34, 0.12, 0.43, 0.38, 0.32, 0.39] * 4
+    noisy = [0.44, 0.12, 0.43, 0.38, 0.32, 0.39] * 4
     given = run(noisy)
-    assert not any(given[:13]) and all(given[14:])    # the 12th above 0.3 is frame 14
+    assert not any(given[:17]) and all(given[17:])    # the 12th above 0.35 is frame 18
     assert not any(run([0.3, 0.27, 0.29] * 10))       # a covered end's confidence
+    assert not any(run([0.31, 0.02, 0.05] * 10))      # a sliver beside a cover (59120)
     assert not any(run([0.4] * 30, step_px=4.0))      # a sighting that moves
     assert all(run([0.2] * 5, strict=False))          # never seen well: taken as it is
 

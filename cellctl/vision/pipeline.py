@@ -640,9 +640,10 @@ class SteadySightings:
     were never given to the estimator, and a wire pulled out of the jaws stayed
     "seated" for good (unseen cables 52030, 52051: carried as an empty gripper to the
     groove, then seen lying 110-150 px away, within a pixel, every frame). A frame
-    counts towards it when its confidence is above `floor`: unsure for a reason every
-    frame shares — a covered end, a stub, a tip near the gripper (each x0.3, so at most
-    0.3) — never does, and does not break the count either (unseen cable 1052: Black
+    counts towards it when its confidence is above `floor` (0.35): unsure for a reason
+    every frame shares — a covered end, a stub, a tip near the gripper (each x0.3, so at
+    most 0.3), a sliver of a seated wire beside the wires over it — never does, and
+    such a sighting elsewhere does not break the count either (unseen cable 1052: Black
     on the fixture, read 0.45 at its end and 0.14 a few pixels off, frame about frame,
     and the cell went home with it out); a sighting above the floor more than
     `radius_px` from the mean of those counted starts the count again (one edge on a
@@ -650,9 +651,12 @@ class SteadySightings:
 
     # the most a tip scaled down for such a reason can have
     UNSURE_FOR_GOOD = max(COVERED_END_CONFIDENCE, STUB_CONFIDENCE, NEAR_GRIPPER_CONFIDENCE)
+    # a frame counts above this: a seated wire's sliver beside the wires over it reads
+    # about as much (0.30-0.31, unseen cable 59120: steady, taken for out, re-grasped)
+    COUNTS_ABOVE = UNSURE_FOR_GOOD + 0.05
 
     def __init__(self, n_wires: int, min_confidence: float,
-                 floor: float = UNSURE_FOR_GOOD, frames: int = 12, radius_px: float = 8.0):
+                 floor: float = COUNTS_ABOVE, frames: int = 12, radius_px: float = 8.0):
         self.min_confidence = min_confidence
         self.floor = floor
         self.frames = frames            # 0.2 s at 60 fps

@@ -17,13 +17,14 @@ its colour.
 
 Pieces (runs of cells cut where something hides the wire) are joined only where a
 wire could run on unseen: across a gap that something covers (another wire, the
-gripper's disk) or a short one, and along a consistent direction — the gap heads
-along both pieces' own axes at its two ends. A jump to an unrelated blob of the
-same colour would lengthen the path and win the farthest-cell test; this is what
-keeps it out. A gap longer than LONG_GAP_CELLS needs both pieces long enough to show
-their direction: a seated wire under the wires laid along it later was traced out
-along its body to a speck near its groove, then 30 cells back under them to the bit
-seen at the sheath, and reported there — 300 px from its end.
+gripper's disk) or a short one, and along a consistent direction — the gap, from one
+piece's centre line to the other's near their ends, heads along both pieces' own axes
+there (a covered gap, however short, with a covered gap's tolerance). A jump to an
+unrelated blob of the same colour would lengthen the path and win the farthest-cell
+test; this is what keeps it out. A gap longer than LONG_GAP_CELLS needs both pieces
+long enough to show their direction: a seated wire under the wires laid along it
+later was traced out along its body to a speck near its groove, then 30 cells back
+under them to the bit seen at the sheath, and reported there — 300 px from its end.
 
 The tip itself is located on the image, not the mask: cellctl.vision.tip.
 """
