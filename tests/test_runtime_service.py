@@ -146,6 +146,20 @@ def test_cellctl_run_three_cables_with_rendered_vision(tmp_path):
     assert last["exit_code"] == 0
 
 
+def test_a_cable_with_a_wire_out_is_not_done_while_the_vision_doubts_it(tmp_path):
+    """Unseen cable 1052: Black, released short, lies on the dark fixture, seen there
+    only unsure; eq. (8) went home before those sightings counted, and the service
+    reported the cable done with Black out, on every run. It now waits at home while
+    the vision process doubts a seated wire: Black is taken for out and handled
+    again (here until `reseat_limit`: the detector reads its end 17 px off)."""
+    p = cellctl("run", "--cables", "1", "--first-seed", "1052", "--data-dir", str(tmp_path))
+    out, err = p.communicate(timeout=120)
+    assert p.returncode in (0, 1), err              # 1: the cable was rejected
+    cable = next(c for c in map(json.loads, out.splitlines()) if c["event"] == "cable")
+    assert cable["realigns"] >= 1                   # Black's escape was seen
+    assert cable["outcome"] != "done" or cable["seated_truth"] == cable["n_wires"]
+
+
 def test_the_carried_offset_starts_where_the_wire_was_taken_up(tmp_path):
     """Cable 13: the arm moves off with Black at once, 19 px before the vision process
     sees its next frame. Its offset had been started against the gripper at that frame

@@ -89,6 +89,8 @@ def vision_layout(n_wires: int) -> Layout:
         ("t_meas", n_wires), ("t_seen", n_wires), ("valid", n_wires),
         ("confidence", n_wires),     # the detector's, of the newest frame (telemetry)
         ("dir", 2 * n_wires),        # each wire's direction at its tip, last measured
+        # a seated wire that may be out: sightings off its groove waiting to count
+        ("doubt", n_wires),
     ])
 
 

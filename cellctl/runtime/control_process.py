@@ -38,6 +38,7 @@ from cellctl.runtime.loop import PHASE_CODE, ControlLoop
 from cellctl.runtime.recorder import COLUMNS
 from cellctl.runtime.rt import Deadlines, make_realtime
 from cellctl.runtime.supervision import Mode
+from cellctl.runtime.verdict import HomeVerdict
 from cellctl.runtime.wires import SharedWires
 from cellctl.vision.estimator import TipEstimator
 from drivers.base import MotionFault
@@ -96,6 +97,7 @@ class ControlProcess:
         self.origin = time.monotonic()      # t = 0 of the devices' clock (not simulated)
         self.cmds = CommandReader(ch.cmd_control)
         self.book = CableBook()
+        self.verdict = HomeVerdict()
         self.t = 0.0
         self.frame_period = 1.0 / cfg.camera.fps
         self.next_frame_t = 0.0
@@ -183,6 +185,7 @@ class ControlProcess:
         book.frames0 = self.wires.frames
         book.late_dev0 = self.loop.last_state.late_cycles
         book.max_tau = [0.0, 0.0, 0.0]
+        self.verdict.reset()
         self.wires.cable_id = float(book.cable_id)
         if self.simulated:
             # the simulated conveyor: a new world, time from 0, the camera on it; the
@@ -241,11 +244,13 @@ class ControlProcess:
                 book.regrasps += 1
             elif kind is Decision.ESCAPED:
                 book.realigns += 1
-            elif kind is Decision.HOME and book.active:
-                # Eq. (8) chose x_r: every a_i = 0, every wire seen inside its groove
-                # region — the cable is aligned (on the simulated cell `seated_truth`
-                # in the record says what the world holds)
-                self._finish("done", None)
+            # Eq. (8) chose x_r: every a_i = 0, every wire seen inside its groove region
+            # — the cable is aligned once the vision has no doubt left (cellctl.runtime.
+            # verdict; on the simulated cell `seated_truth` in the record says what the
+            # world holds)
+            self.verdict.decided(self.t, kind is Decision.HOME)
+        if book.active and self.verdict.done(self.t, self.wires.doubt):
+            self._finish("done", None)
         self._take_fault()
         if book.active and self.t - book.t_start >= self.max_time_s:
             f = Fault("timeout", self.t, recorder=loop.recorder.snapshot())
@@ -271,6 +276,7 @@ class ControlProcess:
     def _finish(self, outcome: str, fault: Fault | None) -> None:
         book = self.book
         book.active = False
+        self.verdict.reset()
         if outcome == "done":
             self.loop.end_cable(self._q())
         code, arg = fault.encode() if fault is not None else (0.0, -1.0)

@@ -179,8 +179,25 @@ class VisionProcess:
             valid[0] = 1.0
         fid = float(self.frames) if frame is None else frame
         vals = [fid, t_cap, float(self.cable_id), time.monotonic(), float(carrier), ox, oy, ok,
-                *pos, *self._vel, *self._tm, *self._ts, *valid, *self._conf, *self._dir]
+                *pos, *self._vel, *self._tm, *self._ts, *valid, *self._conf, *self._dir,
+                *self._doubts()]
         self.ch.vision.put(0, vals)
+
+    def _doubts(self) -> list[float]:
+        """Per wire, 1 where a seated wire may be out of its groove and the estimate does
+        not say so yet: unsure sightings being counted off its groove, or sure ones
+        beyond the gate waiting for their confirmation. The control process does not end
+        a cable at home while any is set (cellctl.runtime.verdict)."""
+        seated = self._wv("seated")
+        # off the groove as the seat check counts it (0 there: eq. (7)'s region alone)
+        off_px = self.cfg.controller.grip.seat_check_px or self.cfg.controller.delta_II_px
+        out = []
+        for i in range(self.n):
+            gx, gy = self.grooves_px[i]
+            doubt = seated[i] > 0.5 and (self.steady.counting_off(i, gx, gy, off_px)
+                                         or self.est.jump_pending(i))
+            out.append(1.0 if doubt else 0.0)
+        return out
 
     # ---- the loop -----------------------------------------------------------------
     # ---- a camera of the devices (HIL, a real cell) ---------------------------------

@@ -174,6 +174,10 @@ class TipEstimator:
             self.t_meas[i] = t_capture
             self.t_seen[i] = t_capture
 
+    def jump_pending(self, i: int) -> bool:
+        """Sightings of wire i beyond the gate wait for their confirmation."""
+        return self._jump[i] is not None
+
     def _jump_confirmed(self, i: int, x: float, y: float) -> bool:
         """A sighting of wire i beyond the gate, at (x, y): True once `confirm_frames`
         in a row agree on that place (within the gate of each other)."""

@@ -669,6 +669,13 @@ class SteadySightings:
         self._at = [None] * len(self._at)
         self._count = [0] * len(self._count)
 
+    def counting_off(self, i: int, x: float, y: float, off_px: float) -> bool:
+        """Whether wire i's unsure sightings are being counted at a place farther than
+        `off_px` from (x, y) (its groove): a promotion may be on its way."""
+        at = self._at[i]
+        return (self._count[i] > 0 and at is not None
+                and (at[0] - x) ** 2 + (at[1] - y) ** 2 > off_px * off_px)
+
     def rows(self, tips: list[WireTip], strict) -> list[list[float]]:
         held_to_sure = list(strict)
         for i, t in enumerate(tips):
