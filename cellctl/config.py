@@ -227,6 +227,9 @@ class LoopConfig(_Strict):
     hold_kd: PosVec3 = [6.0, 1.0, 50.0]      # N·m·s/rad, N·m·s/rad, N·s/m
     torque_limit_margin: Annotated[float, Field(ge=1.0)] = 1.05  # measured vs tau_max
     recorder_s: Annotated[float, Field(ge=2.0, le=120.0)] = 4.0  # flight recorder span
+    # at home, the longest wait for the vision's doubt about a seated wire to resolve
+    # before the cable is called done (cellctl.runtime.verdict; 0: done at home at once)
+    home_doubt_wait_s: Annotated[float, Field(ge=0, le=5)] = 0.6
 
 
 class ApiConfig(_Strict):

@@ -58,3 +58,12 @@ def test_a_jump_waiting_for_its_confirmation_is_a_doubt():
     assert not est.jump_pending(0)
     pos, _ = est.predict(4 / 60)
     assert math.hypot(pos[0][0] - 631.0, pos[0][1] - 650.0) < 1.0
+
+
+def test_no_wait_configured_is_done_at_home_at_once():
+    from cellctl.config import load_config
+
+    assert load_config(None).loop.home_doubt_wait_s == 0.6
+    v = HomeVerdict(max_wait_s=0.0)                  # loop.home_doubt_wait_s: 0
+    v.decided(1.0, home=True)
+    assert v.done(1.0, doubt=True)

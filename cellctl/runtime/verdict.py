@@ -8,15 +8,16 @@ their confirmation — a fraction of a second from turning into an escape that s
 arm back (unseen cable 1052: Black on the dark fixture, reported done with it out on
 every run, while the loop in one process, running on past home, re-grasped it). So a
 cable is done at home only when the vision process has no such doubt left, or when it
-has waited `max_wait_s` for one to resolve; an escape in the meantime (any decision
-but home) takes the cable up again. Without doubt it costs nothing.
+has waited `max_wait_s` (`loop.home_doubt_wait_s`) for one to resolve; an escape in
+the meantime (any decision but home) takes the cable up again. Without doubt it costs
+nothing.
 """
 
 from __future__ import annotations
 
 
 class HomeVerdict:
-    def __init__(self, max_wait_s: float = 0.6):
+    def __init__(self, max_wait_s: float):
         self.max_wait_s = max_wait_s
         self.since: float | None = None     # when eq. (8) last went home
 
