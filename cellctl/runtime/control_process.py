@@ -276,7 +276,6 @@ class ControlProcess:
     def _finish(self, outcome: str, fault: Fault | None) -> None:
         book = self.book
         book.active = False
-        self.verdict.reset()
         if outcome == "done":
             self.loop.end_cable(self._q())
         code, arg = fault.encode() if fault is not None else (0.0, -1.0)

@@ -44,6 +44,9 @@ class VisionProcess:
         self.ch = ch
         self.recipe = cfg.load_recipe(recipe_name)
         self.grooves_px = np.array([w.groove_px for w in self.recipe.wires], float)
+        # a seated wire's sightings this far off its groove are off it, as the seat check
+        # counts (its 0: eq. (7)'s region alone)
+        self.off_groove_px = cfg.controller.grip.seat_check_px or cfg.controller.delta_II_px
         self.scenario = scenario
         self.n = len(self.recipe.wires)
         self.ppw = cfg.sim.wire.segments + 1
@@ -189,8 +192,7 @@ class VisionProcess:
         beyond the gate waiting for their confirmation. The control process does not end
         a cable at home while any is set (cellctl.runtime.verdict)."""
         seated = self._wv("seated")
-        # off the groove as the seat check counts it (0 there: eq. (7)'s region alone)
-        off_px = self.cfg.controller.grip.seat_check_px or self.cfg.controller.delta_II_px
+        off_px = self.off_groove_px
         out = []
         for i in range(self.n):
             gx, gy = self.grooves_px[i]

@@ -375,8 +375,7 @@ class WireDetector:
                                      self.grip_r_bin + 1.5):
             return WireTip(name, 2.0 * (g[0] + ox) + 0.5, 2.0 * (g[1] + oy) + 0.5, True,
                            0.6 * conf, at_gripper=True)
-        covered = others is not None and under_another_wire(
-            others, m, end.tx, end.ty, end.ux, end.uy, r, end.band_xs, end.band_ys)
+        covered = _runs_under(others, m, end, r)
         if covered:
             conf *= COVERED_END_CONFIDENCE
         return WireTip(name, 2.0 * (end.tx + ox) + 0.5, 2.0 * (end.ty + oy) + 0.5, True, conf,
@@ -567,12 +566,18 @@ class WireDetector:
             if touches(end.band_xs, end.band_ys, g[0] - ox, g[1] - oy, rg + 1.5):
                 gx, gy = scale * g[0] + off, scale * g[1] + off
                 return WireTip(name, gx, gy, True, 0.6 * conf, at_gripper=True)
-        covered = others is not None and under_another_wire(
-            others, m, end.tx, end.ty, end.ux, end.uy, r, end.band_xs, end.band_ys)
+        covered = _runs_under(others, m, end, r)
         if covered:
             conf *= COVERED_END_CONFIDENCE
         return WireTip(name, scale * (end.tx + ox) + off, scale * (end.ty + oy) + off, True,
                        conf, ux=end.ux, uy=end.uy, covered=covered)
+
+
+def _runs_under(others: np.ndarray | None, m: np.ndarray, end, r: float) -> bool:
+    """Whether the end found in mask m runs on under another wire (`others`: what may
+    lie over it; None: nothing does)."""
+    return others is not None and under_another_wire(
+        others, m, end.tx, end.ty, end.ux, end.uy, r, end.band_xs, end.band_ys)
 
 
 def _search_box(mask: np.ndarray, start, g, grip_r: float, pad: int) -> tuple[int, int, int, int]:

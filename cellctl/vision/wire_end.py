@@ -163,7 +163,8 @@ def _bridge(pts, ia, ib, tree_a, cover, cover_labels) -> tuple[int, int, float] 
             return None
     # a wire may bend where something covers it, however short the cover
     min_cos = COVERED_GAP_COS if gap > OPEN_GAP_CELLS or covered >= 0.6 else OPEN_GAP_COS
-    ends = [e for e in (_end_line(pts, ia, a), _end_line(pts, ib, b)) if e is not None]
+    line_a, line_b = _end_line(pts, ia, a), _end_line(pts, ib, b)
+    ends = [e for e in (line_a, line_b) if e is not None]
     if not ends and gap > OPEN_GAP_CELLS:
         return None     # two specks far apart: nothing says a wire runs between them
     if len(ends) < 2 and gap > LONG_GAP_CELLS:
@@ -172,9 +173,8 @@ def _bridge(pts, ia, ib, tree_a, cover, cover_labels) -> tuple[int, int, float] 
     # nearest cells are corners of the cut where a wire crosses over at a slant, and
     # the chord between them heads across the wire (unseen cable 1000: red under
     # green, its two pieces at 63° and 69° to that chord, 32° and 37° to this one).
-    pa = ends[0][0] if ends and len(ends) == 2 else pts[a]
-    pb = ends[1][0] if ends and len(ends) == 2 else pts[b]
-    chord = pb - pa
+    both = line_a is not None and line_b is not None
+    chord = line_b[0] - line_a[0] if both else pts[b] - pts[a]
     length = float(np.hypot(chord[0], chord[1]))
     v = chord / length if length > 0.5 else (pts[b] - pts[a]) / gap
     if any(abs(float(axis @ v)) < min_cos for _c, axis in ends):
