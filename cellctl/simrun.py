@@ -231,7 +231,8 @@ def _pipeline_measure(cfg: CellConfig, recipe, layout, world, ctrl, est, seed: i
     renderer = CameraRenderer(cfg, recipe, layout, seed=seed, style=scene_style(cfg, recipe,
                                                                               scenario, seed))
     detector = sim_detector(cfg, recipe, renderer)
-    steady = SteadySightings(len(recipe.wires), cfg.vision.min_confidence)
+    steady = SteadySightings(len(recipe.wires), cfg.vision.min_confidence,
+                             grooves_px=ctrl.grooves_px)
 
     def measure(t: float):
         frame = renderer.render(world, t)
@@ -242,7 +243,7 @@ def _pipeline_measure(cfg: CellConfig, recipe, layout, world, ctrl, est, seed: i
                                held=held)
         # unsure sightings only for a wire never yet seen well
         strict = [s or k for s, k in zip(ctrl.seated, ctrl.wires_known, strict=True)]
-        return steady.rows(tips, strict)
+        return steady.rows(tips, strict, ctrl.seated)
 
     return measure
 

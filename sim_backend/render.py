@@ -32,6 +32,7 @@ import cv2
 import numpy as np
 
 from cellctl.config import CellConfig, Recipe
+from cellctl.vision.threads import opencv_on_calling_thread
 from drivers.base import Frame
 from sim_backend.scene_style import SceneStyle
 from sim_backend.tube import draw_tube, end_direction
@@ -142,6 +143,7 @@ class CameraRenderer:
 
     def __init__(self, cfg: CellConfig, recipe: Recipe, layout, seed: int = 0,
                  lighting: Lighting | None = None, style: SceneStyle | None = None):
+        opencv_on_calling_thread()
         self.cfg = cfg
         self.cam_cfg = cfg.camera
         self.w, self.h = cfg.camera.width_px, cfg.camera.height_px

@@ -202,6 +202,31 @@ def test_a_seated_wire_seen_short_of_its_groove_is_taken_again(cfg):
     assert (Decision.ESCAPED, 1) not in events and c.seated[1]
 
 
+def test_a_seated_wire_seen_out_in_the_open_escapes_with_the_gripper_near_its_groove(cfg):
+    """The gripper within grip.occlusion_radius_px of a seated wire's groove hides
+    the wire's end there, so what is seen of it does not call it out — unless the
+    tip is seen clear of the gripper too. Unseen cables 62122, 62242: Red lay 100 px
+    from its groove; the gripper, on its way to it, was always near the groove, Red
+    was never called out, and eq. (8) went to it and dropped it in turn until the
+    timeout."""
+    def events_with_tip_at(offset_px):
+        c = TwoLevelController.from_config(cfg)
+        gripper = c.grooves_px[1] + [-110.0, 0.0]        # inside the occlusion radius
+        q = c.robot.q_at_pixel(gripper, 0.002)
+        wires = c.grooves_px.copy()                      # all first seen in their grooves
+        events = []
+        for k in range(200):
+            if k == 20:
+                wires[1] = c.grooves_px[1] + offset_px
+            out = c.step(k * 0.001, q, np.zeros(3), wires, False)
+            if out.event is not None:
+                events.append(out.event)
+        return events
+
+    assert (Decision.ESCAPED, 1) in events_with_tip_at([100.0, 0.0])      # 210 px away
+    assert (Decision.ESCAPED, 1) not in events_with_tip_at([-60.0, 30.0])  # by the jaws
+
+
 def test_a_wire_found_off_its_groove_inside_its_region_is_the_target_not_home(cfg):
     """Eq. (7) calls a wire 23 px from its groove aligned (0 < a_i < ½ inside δ_II);
     the seat check has found it out of the groove. Eq. (8) alone then went home with

@@ -50,8 +50,10 @@ def test_one_loop_gives_the_same_events_as_before(cfg, name):
     """`cellctl sim` runs through ControlLoop on the sim drivers; the events of the
     experiments and of random cables are pinned to the millisecond: first those of the
     loop the runtime replaced; regenerated (tests/data/golden_events.json) when the
-    cell's behaviour was changed on purpose — last when the carried wire's offset came
-    to start from its last sighting (same events, cycle times within 1.5 %)."""
+    cell's behaviour was changed on purpose — when the carried wire's offset came to
+    start from its last sighting (same events, cycle times within 1.5 %), and for exp3
+    when a seated wire seen out in the open came to count as escaped while the gripper
+    works by its groove (Red's escape seen sooner: every event 11-15 ms earlier)."""
     scenario, seed = (name, 0) if name.startswith("exp") else ("random", int(name[6:]))
     s = run(cfg, scenario, seed=seed).summary
     assert s["events"] == GOLDEN[name]["events"]

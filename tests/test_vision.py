@@ -158,6 +158,87 @@ def test_a_tracked_end_under_another_wire_is_looked_for_beyond_it(cfg):
                if not e)
 
 
+def test_an_end_found_at_the_sheath_is_not_taken_for_a_tip(cfg, monkeypatch):
+    """Unseen cable 62248: with Green and Black laid over seated White, the path from
+    the sheath stopped at a crossing just outside it, and the farthest point of what
+    it had — White's root, at the sheath — was reported at 0.71-0.79, 300 px from its
+    tip: White was taken for out, grasped at its root and pulled out of its groove.
+    An end at the sheath is not a tip: the wire is looked for apart from the sheath,
+    and what is found there has at most ROOTLESS_CONFIDENCE, which never counts for a
+    wire seen before. (The cable as it lies 2.5 s into its closed loop
+    with true tips, which is deterministic.)"""
+    import cellctl.simrun as simrun
+    from cellctl.vision.pipeline import ROOTLESS_CONFIDENCE
+
+    seen = {}
+    build = simrun.build_sim_loop
+
+    def capturing(cfg_, ctrl, cell, wires):
+        loop = build(cfg_, ctrl, cell, wires)
+        tick = loop.tick
+
+        def tick_and_look(t):
+            if not seen and t >= 2.5:
+                r = CameraRenderer(cfg_, cell.recipe, cell.scenario.layout, seed=62248)
+                det = simrun.sim_detector(cfg_, cell.recipe, r)
+                world = cell.world
+                seen["tips"] = det.detect(r.render(world, t).image,
+                                          gripper_px=world.tool_px())
+                seen["truth"] = world.tips_px().copy()
+            return tick(t)
+
+        loop.tick = tick_and_look
+        return loop
+
+    monkeypatch.setattr(simrun, "build_sim_loop", capturing)
+    short = cfg.model_copy(update={"sim": cfg.sim.model_copy(update={"max_time_s": 2.6})})
+    simrun.run(short, "random", None, 62248, vision="truth")
+    tips, truth = seen["tips"], seen["truth"]
+    white = tips[1]
+    assert not white.visible or white.confidence <= ROOTLESS_CONFIDENCE or math.hypot(
+        white.x - truth[1][0], white.y - truth[1][1]) < 5.0
+    assert tips[3].visible and tips[3].confidence >= 0.5   # Black, over it, still seen
+
+
+def test_a_wire_whose_path_stops_at_its_root_is_looked_for_apart_from_the_sheath(cfg):
+    """Unseen cable 62424: Red's path from the sheath got no farther than its root (a
+    crossing just outside the sheath it could not bridge). Reported there (0.01,
+    333 px off) or not at all, the cell waited for it until its timeout; the far end
+    of its largest piece apart from the sheath is its tip, offered as unsure."""
+    from cellctl.simrun import scene_style, sim_detector
+    from cellctl.vision.pipeline import ROOTLESS_CONFIDENCE
+    from sim_backend.cell import SimCell
+
+    recipe = cfg.load_recipe()
+    cell = SimCell(cfg, recipe, "random")
+    layout = cell.load(62424).layout
+    r = CameraRenderer(cfg, recipe, layout, seed=62424,
+                       style=scene_style(cfg, recipe, "random", 62424))
+    world = cell.world
+    red = sim_detector(cfg, recipe, r).detect(r.render(world, 0.0).image,
+                                              gripper_px=world.tool_px())[0]
+    truth = world.tips_px()[0]
+    assert red.visible and math.hypot(red.x - truth[0], red.y - truth[1]) < 2.0
+    assert 0.0 < red.confidence <= ROOTLESS_CONFIDENCE
+
+
+def test_two_ends_at_one_place_are_both_covered_ends():
+    """Cable 62456: Red read at seated White's tip. Ends within a wire's width of each
+    other are both covered (one runs on under the other); others and a tip in the
+    jaws are left as they are."""
+    from cellctl.vision.occlusion import COVERED_END_CONFIDENCE
+    from cellctl.vision.pipeline import WireTip, shared_ends_covered
+
+    tips = [WireTip("red", 545.6, 613.0, True, 0.99), WireTip("white", 537.3, 614.5, True, 0.8),
+            WireTip("green", 534.0, 668.0, True, 0.9),
+            WireTip("black", 540.0, 620.0, True, 0.5, at_gripper=True)]
+    shared_ends_covered(tips, 20.0)
+    assert tips[0].covered and tips[0].confidence == pytest.approx(0.99 * COVERED_END_CONFIDENCE)
+    assert tips[1].covered and tips[1].confidence == pytest.approx(0.8 * COVERED_END_CONFIDENCE)
+    assert not tips[2].covered and tips[2].confidence == 0.9
+    assert not tips[3].covered and tips[3].confidence == 0.5
+
+
 def test_a_hidden_wire_is_not_visible_rather_than_guessed(cfg):
     recipe = cfg.load_recipe()
     layout = build("random", cfg, recipe, 2).layout
@@ -643,3 +724,28 @@ def test_an_unsure_tip_steady_in_one_place_counts_for_a_seated_wire():
 
     assert any(alternating(0.14))       # a covered end's misreads do not break the count
     assert not any(alternating(0.40))   # two places above the floor: neither is steady
+
+
+def test_a_seated_wire_seen_steady_far_from_its_groove_counts_from_a_lower_floor():
+    """Unseen cables 62100, 62126: a wire pulled out and lying still where its end
+    meets the fixture's edge read 0.24-0.30, under the 0.35 floor, and the cell went
+    home with it out. More than 60 px from its groove, a seated wire's sightings that
+    are not covered count from 0.2; near it, and covered ones anywhere, as before."""
+    from cellctl.vision.pipeline import SteadySightings, WireTip
+
+    groove = (530.0, 665.0)
+
+    def given(at_px, confidence, covered=False, seated=True):
+        steady = SteadySightings(1, min_confidence=0.5, grooves_px=[groove])
+        out = []
+        for _ in range(20):
+            tip = WireTip("green", at_px[0], at_px[1], True, confidence, covered=covered)
+            out.append(math.isfinite(steady.rows([tip], [True], [seated])[0][0]))
+        return out
+
+    far = (640.0, 742.0)                      # 134 px off its groove
+    assert not any(given(far, 0.3)[:11]) and all(given(far, 0.3)[11:])
+    assert not any(given(far, 0.15))          # below even the lower floor
+    assert not any(given(far, 0.3, covered=True))
+    assert not any(given(far, 0.3, seated=False))   # a loose wire: the floor as before
+    assert not any(given((560.0, 690.0), 0.3))      # 39 px off: a sliver may lie there

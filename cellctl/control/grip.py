@@ -96,8 +96,12 @@ class GripSequencer:
                  wires: list, grooves: list) -> int | None:
         """The highest-priority seated wire whose a_j has stayed above ½ long enough,
         or whose tip has stayed farther than `seat_check_px` from its groove (released
-        short of it: the groove did not take it) — not counting wires whose groove the
-        gripper is working next to (occluded)."""
+        short of it: the groove did not take it) — not counting wires whose groove and
+        tip the gripper is working next to (occluded, the end seen cut short). A tip
+        seen out in the open, clear of the gripper, counts even while the gripper is
+        near its groove: it may be on its way to that very wire (unseen cables 62122,
+        62242: Red lying 100 px from its groove, never called out, approached and
+        dropped from eq. (8) in turn until the timeout)."""
         found = None
         win = self.cfg.escape_window_s
         occ2 = self.occl_r2
@@ -105,10 +109,11 @@ class GripSequencer:
             if not self.seated[j]:
                 continue
             gx, gy = grooves[j]
-            if (gx - x) * (gx - x) + (gy - y) * (gy - y) < occ2:
+            wx, wy = wires[j]
+            if ((gx - x) * (gx - x) + (gy - y) * (gy - y) < occ2
+                    and not (wx - x) * (wx - x) + (wy - y) * (wy - y) >= occ2):
                 self.escape_since[j] = None
                 continue
-            wx, wy = wires[j]
             off2 = (wx - gx) * (wx - gx) + (wy - gy) * (wy - gy)
             if st.raw_a[j] > 0.5 or off2 > self.check_r2:
                 since = self.escape_since[j]

@@ -54,7 +54,8 @@ class VisionProcess:
         self.est = TipEstimator.from_config(cfg, self.n)
         from cellctl.vision.pipeline import SteadySightings
 
-        self.steady = SteadySightings(self.n, cfg.vision.min_confidence)
+        self.steady = SteadySightings(self.n, cfg.vision.min_confidence,
+                                      grooves_px=self.grooves_px)
         self.cmds = CommandReader(ch.cmd_vision)
         from sim_backend.world_view import WorldView
 
@@ -135,7 +136,7 @@ class VisionProcess:
             seated = self._wv("seated") > 0.5
             known = self._wv("known") > 0.5
             strict = [bool(s or k) for s, k in zip(seated, known, strict=True)]
-            tips = np.array(self.steady.rows(tips, strict), float)
+            tips = np.array(self.steady.rows(tips, strict, seated), float)
         else:
             truth = self._wv("tips_px").reshape(self.n, 2)
             tips = np.hstack([
@@ -246,9 +247,9 @@ class VisionProcess:
         tips = self.detector.detect(frame.image, predicted=predicted, gripper_px=(gx, gy),
                                     held=None if held < 0 else held)
         self._conf = [t.confidence if t.visible else 0.0 for t in tips]
-        strict = [bool(s or k) for s, k in zip(self._wv("seated") > 0.5,
-                                                self._wv("known") > 0.5, strict=True)]
-        rows = self.steady.rows(tips, strict)
+        seated = self._wv("seated") > 0.5
+        strict = [bool(s or k) for s, k in zip(seated, self._wv("known") > 0.5, strict=True)]
+        rows = self.steady.rows(tips, strict, seated)
         gv = self._wv("gripper_vel")
         self.est.record_gripper(t_cap, gx, gy, float(gv[0]), float(gv[1]))
         carrier = int(self._wv("carrier")[0])

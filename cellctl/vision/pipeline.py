@@ -51,6 +51,7 @@ from cellctl.vision.colors import ColorTable, background_bgr, normalise_lut
 from cellctl.vision.lens import LensModel
 from cellctl.vision.occlusion import COVERED_END_CONFIDENCE, touches, under_another_wire
 from cellctl.vision.reuse import WindowMemo
+from cellctl.vision.threads import opencv_on_calling_thread
 from cellctl.vision.tip import STUB_CONFIDENCE, insulation_end
 from cellctl.vision.wire_end import CELL, free_end, lying_wires, wire_evidence
 
@@ -61,6 +62,9 @@ LOST_SEARCH_EVERY = 4           # frames between whole-frame searches for a wire
 # frames between whole-frame searches for a wire tracked to an end under another wire,
 # when no other wire needs one (a search for another takes it along at once)
 COVERED_SEARCH_EVERY = 24
+# the most an end found apart from the sheath, where the path from it stopped at the
+# wire's root, can have: below what counts for a wire seen before (SteadySightings)
+ROOTLESS_CONFIDENCE = 0.19
 # frames between two locations of the sheath exit on whole-frame searches: the cable
 # lies still while its wires are handled (a still image, predicted=None, locates it)
 SHEATH_EVERY = 30
@@ -93,6 +97,7 @@ class WireDetector:
                  wire_width_px: float = 20.0, window_px: int = 72,
                  gripper_radius_px: float = 48.0, sheath_px=(250.0, 630.0),
                  lens: LensModel | None = None, keep_confidence: float = 0.5):
+        opencv_on_calling_thread()
         self.colors = colors
         # a tracking window's tip is kept while its pixels do not change only if it is
         # at least this sure (vision.min_confidence): an unsure one, measured again,
@@ -108,6 +113,9 @@ class WireDetector:
         # the shadow it casts or the jaws' edge: reported with NEAR_GRIPPER_CONFIDENCE
         self.near_gripper_px = gripper_radius_px + NEAR_GRIPPER_WIDTHS * wire_width_px
         self.sheath_px = np.array(sheath_px, float)   # full-res; re-located on re-acquire
+        # the sheath's box (full-res x0, y0, x1, y1) once seen: no wire ends at it
+        self.sheath_box_px: tuple[float, float, float, float] | None = None
+        self.wire_width_px = float(wire_width_px)
         self._bounds = [c.bounds() for c in colors.wires]
         self._sheath_bounds = colors.sheath.bounds()
         self._luts = None
@@ -194,14 +202,15 @@ class WireDetector:
                 self._missed_at[i] = None if found else self._frame_no
             for i in recheck:
                 self._covered_searched[i] = self._frame_no
-                f = full[i]
-                if f.visible and not f.at_gripper and f.confidence > tips[i].confidence:
-                    tips[i] = f
+                if self._comes_out_beyond(tips[i], full[i]):
+                    tips[i] = full[i]
         self.last_reacquired = sorted(todo + recheck)
         tips = [WireTip(t.color, None, None, False, 0.0) if t.at_gripper and i != held else t
                 for i, t in enumerate(tips)]
         if gripper_px is not None:
             self._doubt_near_gripper(tips, gripper_px, held)
+        self._drop_roots(tips)
+        shared_ends_covered(tips, self.wire_width_px)
         if self.lens is not None:
             self._undistort(tips)
         for i, t in enumerate(tips):
@@ -237,6 +246,18 @@ class WireDetector:
                 and (searching
                      or self._frame_no - self._covered_searched[i] >= COVERED_SEARCH_EVERY)]
 
+    def _comes_out_beyond(self, covered: WireTip, found: WireTip) -> bool:
+        """Whether the whole-frame search's end `found` is the wire coming out beyond
+        the cover its tracked end `covered` runs under: surer, and more than two wire
+        widths from it. Nearer, it is the same end read without the window's view of
+        the crossing: seated Red, tracked at its groove under White (0.27), was read
+        17 px off at 1.0 by the search, called out and re-seated until `reseat_limit`
+        (unseen cable 62474)."""
+        if not found.visible or found.at_gripper or found.confidence <= covered.confidence:
+            return False
+        far = 2.0 * self.wire_width_px
+        return (found.x - covered.x) ** 2 + (found.y - covered.y) ** 2 > far * far
+
     def _search_due(self, i: int) -> bool:
         """Whether wire i is due a whole-frame search: found by the last one, or not
         looked for on the whole frame for LOST_SEARCH_EVERY frames."""
@@ -255,6 +276,17 @@ class WireDetector:
                 continue
             if (t.x - gx) ** 2 + (t.y - gy) ** 2 < r2:
                 t.confidence *= NEAR_GRIPPER_CONFIDENCE
+
+    def _drop_roots(self, tips: list[WireTip]) -> None:
+        """An end found at the sheath (raw pixels, within a wire's width of its box) is
+        where the wire comes out of it, not its tip: the path from the sheath stopped
+        short (at a crossing it could not bridge), and the farthest point of the piece
+        it had was the root. Reported, it was sure (0.76) and 300 px from the truth:
+        a seated White taken for out, grasped at its root and pulled out of its groove
+        (unseen cable 62248). Not seen, rather than seen there."""
+        for i, t in enumerate(tips):
+            if t.visible and not t.at_gripper and self._at_sheath(t.x, t.y):
+                tips[i] = WireTip(t.color, None, None, False, 0.0)
 
     def _undistort(self, tips: list[WireTip]) -> None:
         """Tips and their directions from raw to pinhole pixels (a direction through
@@ -350,9 +382,55 @@ class WireDetector:
                 out[i] = WireTip(self.colors.wires[i].name, 2.0 * g[0] + 0.5,
                                  2.0 * g[1] + 0.5, True, 0.5, at_gripper=True)
                 continue
-            out[i] = self._refine_end(i, mask, norm, ex, ey, back, g_box, others=lying,
-                                      origin=origin)
+            tip = self._refine_end(i, mask, norm, ex, ey, back, g_box, others=lying,
+                                   origin=origin)
+            if tip.visible and self._at_sheath(tip.x, tip.y):
+                tip = self._end_apart_from_sheath(i, mask, norm, start - origin, g_box,
+                                                  lying, origin)
+            out[i] = tip
         return out
+
+    def _end_apart_from_sheath(self, i: int, mask: np.ndarray, norm: np.ndarray, start,
+                               g, others, origin) -> WireTip:
+        """Wire i's end when the path from the sheath got no farther than its root:
+        the far extremity of the largest piece of its mask clear of the sheath, as
+        ROOTLESS_CONFIDENCE at most — a place to grasp a wire never seen, and nothing
+        more for one seen before (unseen cable 62424: Red's root at the sheath, then
+        a crossing the path could not bridge; not seen at all, the cell waited for it
+        until its timeout)."""
+        name = self.colors.wires[i].name
+        n_cc, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+        bx0, by0, bx1, by1 = self.sheath_box_px
+        m = self.wire_width_px
+        # the sheath's box on the binned search box, grown by a wire's width
+        sx0, sy0 = (bx0 - m) / 2.0 - origin[0], (by0 - m) / 2.0 - origin[1]
+        sx1, sy1 = (bx1 + m) / 2.0 - origin[0], (by1 + m) / 2.0 - origin[1]
+        best, best_area = None, 4.0 * self.r_bin * self.r_bin
+        for k in range(1, n_cc):
+            x, y, w, h, area = stats[k]
+            touches_sheath = x <= sx1 and x + w >= sx0 and y <= sy1 and y + h >= sy0
+            if not touches_sheath and area > best_area:
+                best, best_area = k, area
+        if best is None:
+            return WireTip(name, None, None, False, 0.0)
+        ys, xs = np.nonzero(labels == best)
+        near, far = _extremities(xs, ys, float(start[0]), float(start[1]))
+        tip = self._refine_end(i, (labels == best).astype(np.uint8) * 255, norm,
+                               float(xs[far]), float(ys[far]),
+                               (float(xs[near]), float(ys[near])), g, others=others,
+                               origin=origin)
+        if tip.visible and not tip.at_gripper:
+            tip.confidence = min(tip.confidence, ROOTLESS_CONFIDENCE)
+        return tip
+
+    def _at_sheath(self, x: float, y: float) -> bool:
+        """Whether the raw point (x, y) lies within a wire's width of the sheath's box
+        (once the sheath has been seen)."""
+        box = self.sheath_box_px
+        if box is None:
+            return False
+        m = self.wire_width_px
+        return box[0] - m <= x <= box[2] + m and box[1] - m <= y <= box[3] + m
 
     def _refine_end(self, i: int, m: np.ndarray, norm: np.ndarray, ex: float, ey: float,
                     back, g, others: np.ndarray | None = None, origin=(0.0, 0.0)) -> WireTip:
@@ -500,6 +578,7 @@ class WireDetector:
         j = int(np.argmin((xs + x0 - mx) ** 2 + (ys + y0 - my) ** 2))
         # pixel i here is binned pixel 2i, whose centre is full-res 4i + 0.5
         self.sheath_px = np.array([4.0 * (xs[j] + x0) + 0.5, 4.0 * (ys[j] + y0) + 0.5])
+        self.sheath_box_px = (4.0 * x0, 4.0 * y0, 4.0 * x1, 4.0 * y1)
 
     def _tip_from_mask(self, i: int, m: np.ndarray, norm: np.ndarray, ox: int, oy: int, g,
                        window: tuple[int, int], scale: int, predicted,
@@ -607,6 +686,24 @@ def _extremities(xs: np.ndarray, ys: np.ndarray, px: float, py: float) -> tuple[
     return b, a
 
 
+def shared_ends_covered(tips: list[WireTip], width_px: float) -> None:
+    """Two wires' ends within `width_px` (a wire's width) of each other: one runs on
+    under the other there, and which one is not known — both become covered ends
+    (in place). Seated Red ran on under seated White's end; its probes beyond the cap
+    found White there on most frames but not all, and three frames read Red at
+    White's tip at up to 0.99: called out of its groove and re-seated until
+    `reseat_limit` (unseen cable 62456)."""
+    seen = [t for t in tips if t.visible and not t.at_gripper]
+    near2 = width_px * width_px
+    for a, ti in enumerate(seen):
+        for tj in seen[a + 1:]:
+            if (ti.x - tj.x) ** 2 + (ti.y - tj.y) ** 2 < near2:
+                for t in (ti, tj):
+                    if not t.covered:
+                        t.covered = True
+                        t.confidence *= COVERED_END_CONFIDENCE
+
+
 def predicted_with_seated(predicted, seated, grooves_px) -> np.ndarray:
     """The estimator's predicted tips, with a seated wire it has lost (NaN: its
     sightings were unsure, so none were taken) looked for in its groove: tracked in a
@@ -652,7 +749,13 @@ class SteadySightings:
     on the fixture, read 0.45 at its end and 0.14 a few pixels off, frame about frame,
     and the cell went home with it out); a sighting above the floor more than
     `radius_px` from the mean of those counted starts the count again (one edge on a
-    dark fixture gives the end within ±4 px, not one)."""
+    dark fixture gives the end within ±4 px, not one).
+
+    Far from its groove (`grooves_px`, more than `far_px`), a seated wire's sighting
+    that is neither covered nor in the jaws counts from `far_floor` (0.2) up: no sliver
+    of a seated wire lies there, and a wire pulled out and lying still reads 0.24-0.30
+    where the end meets the fixture's edge or a groove's end (unseen cables 62100,
+    62126: sure of nothing, the cell went home with the wire out)."""
 
     # the most a tip scaled down for such a reason can have
     UNSURE_FOR_GOOD = max(COVERED_END_CONFIDENCE, STUB_CONFIDENCE, NEAR_GRIPPER_CONFIDENCE)
@@ -660,10 +763,17 @@ class SteadySightings:
     # about as much (0.30-0.31, unseen cable 59120: steady, taken for out, re-grasped)
     COUNTS_ABOVE = UNSURE_FOR_GOOD + 0.05
 
+    FAR_PX = 60.0
+    FAR_FLOOR = 0.2
+
     def __init__(self, n_wires: int, min_confidence: float,
-                 floor: float = COUNTS_ABOVE, frames: int = 12, radius_px: float = 8.0):
+                 floor: float = COUNTS_ABOVE, frames: int = 12, radius_px: float = 8.0,
+                 grooves_px=None, far_px: float = FAR_PX, far_floor: float = FAR_FLOOR):
         self.min_confidence = min_confidence
         self.floor = floor
+        self.grooves_px = None if grooves_px is None else np.asarray(grooves_px, float)
+        self.far2 = far_px * far_px
+        self.far_floor = far_floor
         self.frames = frames            # 0.2 s at 60 fps
         self.radius2 = radius_px * radius_px
         self._at: list[tuple[float, float] | None] = [None] * n_wires
@@ -681,7 +791,17 @@ class SteadySightings:
         return (self._count[i] > 0 and at is not None
                 and (at[0] - x) ** 2 + (at[1] - y) ** 2 > off_px * off_px)
 
-    def rows(self, tips: list[WireTip], strict) -> list[list[float]]:
+    def _floor(self, i: int, t: WireTip, seated) -> float:
+        """The confidence above which wire i's sighting t counts."""
+        if seated is None or not seated[i] or self.grooves_px is None or t.covered:
+            return self.floor
+        gx, gy = self.grooves_px[i]
+        far = (t.x - gx) ** 2 + (t.y - gy) ** 2 > self.far2
+        return self.far_floor if far else self.floor
+
+    def rows(self, tips: list[WireTip], strict, seated=None) -> list[list[float]]:
+        """`strict`: the wires held to sure sightings; `seated`: those the controller
+        takes for seated (None: none, or no grooves given)."""
         held_to_sure = list(strict)
         for i, t in enumerate(tips):
             if not t.visible or t.at_gripper:
@@ -689,12 +809,13 @@ class SteadySightings:
                 continue
             at = self._at[i]
             away = at is None or (t.x - at[0]) ** 2 + (t.y - at[1]) ** 2 > self.radius2
-            if t.confidence <= self.floor:
+            floor = self._floor(i, t, seated)
+            if t.confidence <= floor:
                 if away:
                     continue        # unsure for good, elsewhere: says nothing either way
             elif away:
                 self._at[i], self._count[i] = (t.x, t.y), 0
-            if self.floor < t.confidence < self.min_confidence:
+            if floor < t.confidence < self.min_confidence:
                 # the place is the mean of the sightings counted: one edge on a dark
                 # fixture puts the end ±4 px from frame to frame
                 k = self._count[i] = self._count[i] + 1
