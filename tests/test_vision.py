@@ -222,6 +222,21 @@ def test_a_wire_whose_path_stops_at_its_root_is_looked_for_apart_from_the_sheath
     assert 0.0 < red.confidence <= ROOTLESS_CONFIDENCE
 
 
+def test_a_new_cable_forgets_the_last_ones_sheath(cfg):
+    """The service's detector runs cable after cable, and the sheath's box is where
+    an end counts as a root. Kept from the last cable, five of `cellctl run --cables
+    100` timed out holding a wire taut short of its groove; forgotten, none did."""
+    recipe = cfg.load_recipe()
+    layout = build("random", cfg, recipe, 3).layout
+    r = CameraRenderer(cfg, recipe, layout, seed=3)
+    det = WireDetector(ColorTable.from_recipe(recipe), "BayerBG8",
+                       sheath_px=cfg.sim.sheath_exit_px)
+    det.detect(r.render(SimWorld(cfg, recipe, layout, seed=3), 0.0).image)
+    assert det.sheath_box_px is not None
+    det.forget()
+    assert det.sheath_box_px is None
+
+
 def test_two_ends_at_one_place_are_both_covered_ends():
     """Cable 62456: Red read at seated White's tip. Ends within a wire's width of each
     other are both covered (one runs on under the other); others and a tip in the

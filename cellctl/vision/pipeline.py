@@ -132,12 +132,14 @@ class WireDetector:
 
     def forget(self) -> None:
         """A new cable: forget where the last one's wires were seen, which were not
-        found, every tracking window's kept tip, and where its sheath lay."""
+        found, every tracking window's kept tip, and where its sheath lay (its box
+        too: an end at the last cable's sheath is no root of this one's)."""
         self._seen = [None] * len(self._seen)
         self._missed_at = [None] * len(self._missed_at)
         self._covered_searched = [-COVERED_SEARCH_EVERY] * len(self._covered_searched)
         self._memo = [None] * len(self._memo)
         self._sheath_at = None
+        self.sheath_box_px = None    # the next cable's sheath lies elsewhere
 
     # ---- public -------------------------------------------------------------------
 
