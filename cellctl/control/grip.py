@@ -110,8 +110,10 @@ class GripSequencer:
                 continue
             gx, gy = grooves[j]
             wx, wy = wires[j]
-            if ((gx - x) * (gx - x) + (gy - y) * (gy - y) < occ2
-                    and not (wx - x) * (wx - x) + (wy - y) * (wy - y) >= occ2):
+            groove_near = (gx - x) * (gx - x) + (gy - y) * (gy - y) < occ2
+            # written so that an unseen tip (NaN) counts as near: hidden by the gripper
+            tip_clear = (wx - x) * (wx - x) + (wy - y) * (wy - y) >= occ2
+            if groove_near and not tip_clear:
                 self.escape_since[j] = None
                 continue
             off2 = (wx - gx) * (wx - gx) + (wy - gy) * (wy - gy)

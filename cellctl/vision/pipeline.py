@@ -402,11 +402,10 @@ class WireDetector:
         until its timeout)."""
         name = self.colors.wires[i].name
         n_cc, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
-        bx0, by0, bx1, by1 = self.sheath_box_px
-        m = self.wire_width_px
-        # the sheath's box on the binned search box, grown by a wire's width
-        sx0, sy0 = (bx0 - m) / 2.0 - origin[0], (by0 - m) / 2.0 - origin[1]
-        sx1, sy1 = (bx1 + m) / 2.0 - origin[0], (by1 + m) / 2.0 - origin[1]
+        # the grown sheath box on the binned search box
+        bx0, by0, bx1, by1 = self._sheath_box_grown()
+        sx0, sy0 = bx0 / 2.0 - origin[0], by0 / 2.0 - origin[1]
+        sx1, sy1 = bx1 / 2.0 - origin[0], by1 / 2.0 - origin[1]
         best, best_area = None, 4.0 * self.r_bin * self.r_bin
         for k in range(1, n_cc):
             x, y, w, h, area = stats[k]
@@ -415,9 +414,10 @@ class WireDetector:
                 best, best_area = k, area
         if best is None:
             return WireTip(name, None, None, False, 0.0)
-        ys, xs = np.nonzero(labels == best)
+        piece = labels == best
+        ys, xs = np.nonzero(piece)
         near, far = _extremities(xs, ys, float(start[0]), float(start[1]))
-        tip = self._refine_end(i, (labels == best).astype(np.uint8) * 255, norm,
+        tip = self._refine_end(i, piece.astype(np.uint8) * 255, norm,
                                float(xs[far]), float(ys[far]),
                                (float(xs[near]), float(ys[near])), g, others=others,
                                origin=origin)
@@ -425,14 +425,19 @@ class WireDetector:
             tip.confidence = min(tip.confidence, ROOTLESS_CONFIDENCE)
         return tip
 
-    def _at_sheath(self, x: float, y: float) -> bool:
-        """Whether the raw point (x, y) lies within a wire's width of the sheath's box
-        (once the sheath has been seen)."""
-        box = self.sheath_box_px
-        if box is None:
-            return False
+    def _sheath_box_grown(self) -> tuple[float, float, float, float]:
+        """The sheath's box (raw px) grown by a wire's width: where no end is a tip."""
+        x0, y0, x1, y1 = self.sheath_box_px
         m = self.wire_width_px
-        return box[0] - m <= x <= box[2] + m and box[1] - m <= y <= box[3] + m
+        return x0 - m, y0 - m, x1 + m, y1 + m
+
+    def _at_sheath(self, x: float, y: float) -> bool:
+        """Whether the raw point (x, y) lies in the grown sheath box (once the sheath
+        has been seen)."""
+        if self.sheath_box_px is None:
+            return False
+        x0, y0, x1, y1 = self._sheath_box_grown()
+        return x0 <= x <= x1 and y0 <= y <= y1
 
     def _refine_end(self, i: int, m: np.ndarray, norm: np.ndarray, ex: float, ey: float,
                     back, g, others: np.ndarray | None = None, origin=(0.0, 0.0)) -> WireTip:
