@@ -274,6 +274,10 @@ class ProductionConfig(_Strict):
     """The cell supervisor's cycle (docs/service.md)."""
 
     cycle_timeout_s: Annotated[float, Field(gt=0, le=3600)] = 60.0   # cable in → cable out
+    # How long the control process may take to begin a cable it is given: the simulated
+    # cell builds the cable's world and waits up to 10 s for the vision process's scene
+    # (a loaded 2-core machine took over 2 s); a real cell begins it in one tick.
+    cable_start_timeout_s: Annotated[float, Field(gt=0, le=600)] = 15.0
     ideal_cycle_s: Annotated[float, Field(gt=0, le=3600)] = 3.6      # OEE performance
     # The embedded soldering machine of the simulated cell answers "soldered" this long
     # after a cable is ready; null: a real one answers over REST.

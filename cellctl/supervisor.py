@@ -27,6 +27,7 @@ import queue
 import tempfile
 import threading
 import time
+import traceback
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -35,7 +36,7 @@ from cellctl.config import load_config
 from cellctl.errors import CellctlError
 from cellctl.handoff import Webhook
 from cellctl.runtime.channels import Command
-from cellctl.runtime.faults import FAULT_CODE, Fault
+from cellctl.runtime.faults import CELL_FAULTS, FAULT_CODE, Fault
 from cellctl.runtime.service import (
     CableRecord,
     CellService,
@@ -161,6 +162,7 @@ class CellSupervisor:
         self._wd_period = watchdog_period_s()
         self._wd_last_tick = -1
         self._wd_last_feed = 0.0
+        self._last_error: str | None = None
         self.webhook = (Webhook(self.cfg.production.webhook_url,
                                 self.cfg.production.webhook_timeout_s,
                                 self.cfg.production.webhook_attempts, opts.log)
@@ -200,16 +202,42 @@ class CellSupervisor:
         try:
             self._start_runtime()
             while not self._quit.is_set():
-                self._handle_commands()
-                if self.runtime is not None:
-                    self._watch_runtime()
-                    self._step()
-                    self._feed_watchdog()
+                try:
+                    self._poll()
+                except Exception as e:  # supervision must outlive any one poll's error
+                    self._on_supervisor_error(e)
                 self._publish_status()
                 time.sleep(POLL_S)
         finally:
             self._shutdown_runtime()
             self._publish_status()
+
+    def _poll(self) -> None:
+        self._handle_commands()
+        if self.runtime is not None:
+            self._watch_runtime()
+            self._step()
+            self._feed_watchdog()
+
+    def _on_supervisor_error(self, e: Exception) -> None:
+        """An error no state of the cycle expects (a child that did not take a
+        command, a bug): the cell stops with the fault named and its traceback
+        logged, and waits for a reset, rather than the supervision ending while the
+        REST API goes on answering for a cell nobody drives."""
+        detail = f"{type(e).__name__}: {e}"
+        if detail != self._last_error:       # an error that repeats is logged once
+            self._last_error = detail
+            self.opts.log({"event": "error", "message": f"supervisor: {detail}",
+                           "traceback": traceback.format_exc()})
+        if self.state is CellState.FAULT:
+            return
+        self.store.add_fault(FaultRecord("supervisor_error", "supervisor_error",
+                                         CELL_FAULTS["supervisor_error"], detail, False,
+                                         None, time.time()))
+        if self.runtime is not None and self.runtime.alive("control"):
+            self.runtime.post(Command.STOP)
+        self._cell_fault("supervisor_error", "supervisor_error",
+                         CELL_FAULTS["supervisor_error"], None)
 
     def _start_runtime(self) -> None:
         self._set_state(CellState.STARTING)
@@ -457,6 +485,7 @@ class CellSupervisor:
         if s is CellState.WAIT_CABLE:
             self._take_cable()
         elif s in CABLE_IN_CELL:
+            self._check_cable_begun()
             self._check_cycle_time()
             if s is CellState.WAIT_SOLDER:
                 self._simulated_solder()
@@ -480,6 +509,23 @@ class CellSupervisor:
         seed = self.runtime.start_cable()
         self.cable = CableInWork(cable_id, seed, time.monotonic(), time.time())
         self._set_state(CellState.ALIGNING)
+
+    def _check_cable_begun(self) -> None:
+        """A control process that never begins the cable it was given (alive, but
+        stuck building the cable's world or waiting for the vision process) is a
+        cell fault, not a cable that waits for the cycle timeout."""
+        rt = self.runtime
+        if self.state is not CellState.ALIGNING or not rt.cable_start_overdue():
+            return
+        self.opts.log({"event": "fault", "fault": "start_not_taken",
+                       "meaning": CELL_FAULTS["start_not_taken"],
+                       "detail": f"cable {self.cable.cable_id} seed {self.cable.seed}"})
+        self.store.add_fault(FaultRecord("start_not_taken", "start_not_taken",
+                                         CELL_FAULTS["start_not_taken"],
+                                         f"seed {self.cable.seed}", False, None, time.time()))
+        rt.post(Command.STOP)       # a plain stop: the fault is named here
+        self._cell_fault("start_not_taken", "start_not_taken",
+                         CELL_FAULTS["start_not_taken"], None)
 
     def _check_cycle_time(self) -> None:
         """Too long in the cell: a controlled stop whose fault (with the flight

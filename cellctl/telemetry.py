@@ -25,6 +25,7 @@ import queue
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from typing import TypeVar
 
 from cellctl.config import CellConfig
@@ -110,6 +111,18 @@ def at_priority(priority: int, fn: Callable[[], T]) -> tuple[T, str | None]:
     return box["value"], box["refused"]
 
 
+@dataclass
+class _SampleCursor:
+    """Where the sampler is: when each topic is next due, what it last published."""
+
+    state_dt: float
+    control_dt: float
+    next_state: float = 0.0
+    next_control: float = 0.0
+    last_frame: int = -1
+    last_tick: dict = field(default_factory=lambda: {"state": -1, "control": -1})
+
+
 class Telemetry:
     def __init__(self, cfg: CellConfig, log: Callable[[dict], None] = print):
         import zenoh
@@ -191,40 +204,46 @@ class Telemetry:
     def _sample_loop(self) -> None:
         raise_this_thread(self.cfg.zenoh.sched_fifo_priority)
         z = self.cfg.zenoh
-        state_dt, control_dt = 1.0 / z.state_hz, 1.0 / z.control_hz
-        dt = min(state_dt, control_dt, 0.5 / self.cfg.camera.fps)
-        next_state = next_control = time.monotonic()
-        last_frame = -1
-        last_tick = {"state": -1, "control": -1}
+        cursor = _SampleCursor(state_dt=1.0 / z.state_hz, control_dt=1.0 / z.control_hz)
+        dt = min(cursor.state_dt, cursor.control_dt, 0.5 / self.cfg.camera.fps)
+        last_error = None
         while not self._stop.wait(dt):
-            sup = self._sup
-            view = sup.view if sup is not None else None
-            if view is None:
-                continue
-            now = time.monotonic()
-            if now >= next_control:
-                next_control = max(next_control + control_dt, now)
-                st = self._new_tick(view, last_tick, "control")
-                if st is not None:
-                    self.offer("control", {k: st[k] for k in (
-                        "tick", "t_s", "wall_mono_s", "phase", "target", "x_px", "x_o_px",
-                        "w", "a", "V", "tau_nm", "late_us", "compute_us")})
-            if now >= next_state:
-                next_state = max(next_state + state_dt, now)
-                st = self._new_tick(view, last_tick, "state")
-                if st is not None:
-                    cell = sup.status()
-                    self.offer("state", {
-                        "sampled_mono_s": now, "state": cell.get("state"),
-                        "ready": cell.get("ready"),
-                        "cable_id": (cell.get("cable") or {}).get("cable_id"),
-                        **{k: st[k] for k in ("tick", "t_s", "wall_mono_s", "mode", "q", "qd",
-                                              "tau_nm", "gripper_closed", "late_1ms",
-                                              "missed_in_row", "frames")}})
-            vis = view.vision()
-            if vis is not None and vis["frame"] != last_frame:
-                last_frame = vis["frame"]
-                self.offer("vision", vis)
+            try:
+                self._sample_once(cursor)
+            except Exception as e:  # a sampling error must not end telemetry
+                if str(e) != last_error:         # one that repeats is logged once
+                    last_error = str(e)
+                    self.log({"event": "warning", "message": f"zenoh sampling: {e}"})
+
+    def _sample_once(self, cur: _SampleCursor) -> None:
+        sup = self._sup
+        view = sup.view if sup is not None else None
+        if view is None:
+            return
+        now = time.monotonic()
+        if now >= cur.next_control:
+            cur.next_control = max(cur.next_control + cur.control_dt, now)
+            st = self._new_tick(view, cur.last_tick, "control")
+            if st is not None:
+                self.offer("control", {k: st[k] for k in (
+                    "tick", "t_s", "wall_mono_s", "phase", "target", "x_px", "x_o_px",
+                    "w", "a", "V", "tau_nm", "late_us", "compute_us")})
+        if now >= cur.next_state:
+            cur.next_state = max(cur.next_state + cur.state_dt, now)
+            st = self._new_tick(view, cur.last_tick, "state")
+            if st is not None:
+                cell = sup.status()
+                self.offer("state", {
+                    "sampled_mono_s": now, "state": cell.get("state"),
+                    "ready": cell.get("ready"),
+                    "cable_id": (cell.get("cable") or {}).get("cable_id"),
+                    **{k: st[k] for k in ("tick", "t_s", "wall_mono_s", "mode", "q", "qd",
+                                          "tau_nm", "gripper_closed", "late_1ms",
+                                          "missed_in_row", "frames")}})
+        vis = view.vision()
+        if vis is not None and vis["frame"] != cur.last_frame:
+            cur.last_frame = vis["frame"]
+            self.offer("vision", vis)
 
     @staticmethod
     def _new_tick(view, last: dict, topic: str) -> dict | None:

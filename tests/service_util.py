@@ -112,6 +112,18 @@ class Service:
             self.err.flush()
         return (self.folder / "stderr.txt").read_text()[-3000:]
 
+    def report(self) -> str:
+        """What to read when a test of this service fails: its status, the warnings and
+        errors it logged, the tail of its stderr."""
+        try:
+            with self.http() as c:
+                status = c.get("/status").json()
+        except Exception as e:  # the report must come out whatever state the service is in
+            status = f"no status: {e}"
+        told = [x for x in self.lines() if x.get("event") in ("warning", "error", "fault")
+                or x.get("level") in ("warning", "error")]
+        return f"status {status}\nlogged {told[-20:]}\nstderr {self.stderr()[-1500:]}"
+
     def stop(self, sig: int = signal.SIGTERM, timeout_s: float = 10.0) -> float:
         """Signal the service and wait; the seconds it took to exit."""
         t0 = time.monotonic()

@@ -4,8 +4,11 @@ by the test over REST and reached by webhook."""
 
 from __future__ import annotations
 
+import contextlib
 import http.server
 import json
+import os
+import signal
 import subprocess
 import sys
 import threading
@@ -253,3 +256,58 @@ def test_sigterm_shuts_down_within_bounded_time(tmp_path):
     dt = s.stop(timeout_s=10)
     assert s.proc.returncode == 0 and dt < 3.0, (dt, s.stderr())
     assert s.lines()[-1]["event"] == "stopped"
+
+
+def _pids(s: Service) -> dict[str, int]:
+    """The newest runtime's children, from its `started` line."""
+    started = [x for x in s.lines() if x.get("event") == "started"][-1]
+    return {"control": started["control_pid"], "vision": started["vision_pid"]}
+
+
+@pytest.fixture()
+def slow_cell(tmp_path):
+    s = Service(tmp_path, "--first-seed", "5", **{"production.cable_start_timeout_s": 6.0})
+    s.start()
+    s.wait_ready()
+    yield s
+    for pid in _pids(s).values():          # never leave a child stopped behind
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, signal.SIGCONT)
+    s.stop()
+
+
+def test_a_cable_begun_slowly_is_waited_for_and_one_never_begun_is_a_named_fault(slow_cell):
+    """On a loaded machine the simulated cell took over 2 s to begin a cable (it builds
+    the cable's world and waits for the vision process's scene); the supervisor gave
+    up after 2 s with an exception that ended its thread, and the REST API went on
+    answering `stopped` for a cell nobody drove. Now a slow start is waited for, and
+    one the control process never takes is the cell fault `start_not_taken`."""
+    s = slow_cell
+    pids = _pids(s)
+    with s.http("mes") as mes, s.http("operator") as op:
+        os.kill(pids["vision"], signal.SIGSTOP)          # no scene for the new cable
+        assert mes.post("/production/start", json={"order_id": "S-1", "count": 1}
+                        ).status_code == 202
+        time.sleep(3.0)
+        os.kill(pids["vision"], signal.SIGCONT)
+        st = s.wait_state(lambda st: st["order"] is None)
+        assert st["last_order"]["end_reason"] == "completed", s.report()
+        assert st["state"] == "idle" and op.get("/health").status_code == 200
+
+        os.kill(pids["control"], signal.SIGSTOP)         # alive, and takes nothing
+        assert mes.post("/production/start", json={"order_id": "S-2", "count": 1}
+                        ).status_code == 202
+        st = s.wait_state(lambda st: st["state"] == "fault", timeout_s=20.0)
+        assert st["active_fault"]["name"] == "start_not_taken", st
+        assert st["last_order"]["end_reason"] == "fault:start_not_taken"
+        assert op.get("/health").status_code == 200      # the supervision goes on
+        os.kill(pids["control"], signal.SIGCONT)
+        names = [f["name"] for f in op.get("/faults").json()["history"]["items"]]
+        assert "start_not_taken" in names
+        time.sleep(1.0)                  # the control process takes the stop it was sent
+        r = op.post("/faults/reset")
+        assert r.status_code == 200 and r.json()["state"] == "idle", r.text
+        assert mes.post("/production/start", json={"order_id": "S-3", "count": 1}
+                        ).status_code == 202
+        st = s.wait_state(lambda st: st["order"] is None)
+        assert st["last_order"]["end_reason"] == "completed", s.report()

@@ -48,7 +48,7 @@ def test_two_cells_side_by_side_to_one_subscriber(cells):
         sub = session.declare_subscriber("cellctl/line1/**", on_sample)
         t0 = time.monotonic()
         while not all(f"cellctl/line1/{c}/state" in got for c in ("cellA", "cellB")):
-            assert time.monotonic() - t0 < 15, dict(got).keys()
+            assert time.monotonic() - t0 < 15, (dict(got).keys(), a.report(), b.report())
             time.sleep(0.05)
         for s, order in ((a, "ZA"), (b, "ZB")):
             with s.http("mes") as mes:
@@ -65,10 +65,10 @@ def test_two_cells_side_by_side_to_one_subscriber(cells):
         sub.undeclare()
     status = json.loads(replies[0].ok.payload.to_string())
     assert status["schema"] == 1 and status["cell"] == "cellB" and status["state"] == "idle"
-    for cell in ("cellA", "cellB"):
+    for cell, svc in (("cellA", a), ("cellB", b)):
         state = window.get(f"cellctl/line1/{cell}/state", [])
         control = window.get(f"cellctl/line1/{cell}/control", [])
-        assert len(state) >= 0.7 * 50 * 2, (cell, len(state))        # state ≥ 50 Hz
+        assert len(state) >= 0.7 * 50 * 2, (cell, len(state), svc.report())  # ≥ 50 Hz
         assert len(control) >= 0.7 * 100 * 2, (cell, len(control))  # control ≥ 100 Hz
         s = state[-1][1]
         assert s["schema"] == 1 and s["cell"] == cell and s["line"] == "line1"
@@ -94,7 +94,7 @@ def test_events_and_cycles_are_published_as_they_happen(cells):
         sub = session.declare_subscriber("cellctl/line1/cellA/*", on_sample)
         t0 = time.monotonic()
         while not any(k.endswith("/state") for k, _ in got):
-            assert time.monotonic() - t0 < 15
+            assert time.monotonic() - t0 < 15, a.report()
             time.sleep(0.05)
         with a.http("mes") as mes:
             assert mes.post("/production/start", json={"order_id": "ZE", "count": 1}

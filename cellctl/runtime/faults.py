@@ -37,6 +37,10 @@ CELL_FAULTS: dict[str, str] = {
     "stop_requested": "a software stop was requested",
     "driver_error": "a driver raised an error in its cyclic part",
     "cycle_timeout": "a cable did not leave the cell within production.cycle_timeout_s",
+    "start_not_taken": ("the control process did not begin a new cable within "
+                        "production.cable_start_timeout_s"),
+    "supervisor_error": "the supervisor met an error no state expects (see its traceback "
+                        "in the log)",
 }
 CABLE_FAULTS: dict[str, str] = {
     "regrasp_limit": "a wire kept slipping out of the gripper",

@@ -109,6 +109,9 @@ class CellService:
         self.stop_requested = False
         self._state = np.zeros(state_layout(self.n).size)
         self._fault_seq = 0
+        self._start_cid: int | None = None       # the START_CABLE not yet taken
+        self._start_sent_mono = 0.0
+        self._start_budget_s = self.cfg.production.cable_start_timeout_s
         self.log = opts.log or print_line
         seed0 = opts.first_seed
         self.first_seed = seed0 if seed0 is not None else random.randrange(1, 2**31)
@@ -207,23 +210,49 @@ class CellService:
 
     def send(self, kind: Command, arg: float = 0.0, to: str = "control",
              wait_s: float = 2.0) -> None:
-        """A command, waited for until the child has acked it (control only)."""
+        """A command, waited for until the child has acked it (control only). A
+        command sent while a cable is still being begun is taken after it (the
+        child acks in order), so the wait is longer by what the start may still take."""
         sender = self.cmd_control if to == "control" else self.cmd_vision
         cid = sender.send(kind, arg)
         if to != "control":
             return
         t0 = time.monotonic()
-        while self.state("cmd_ack") < cid:
+        if not self.cable_start_taken():
+            wait_s += max(0.0, self._start_budget_s - (t0 - self._start_sent_mono))
+        while not self._acked(cid):
             if time.monotonic() - t0 > wait_s or not self.alive("control"):
-                raise ServiceError(f"the control process did not take {kind.name}")
+                raise ServiceError(f"the control process did not take {kind.name} "
+                                   f"within {wait_s:.1f} s")
             time.sleep(0.002)
+
+    def post(self, kind: Command, arg: float = 0.0) -> None:
+        """A command to the control process, not waited for: where the caller must
+        not block on a child that may be stuck (it is taken after what it is doing)."""
+        self.cmd_control.send(kind, arg)
+
+    def _acked(self, cid: int) -> bool:
+        return self.state("cmd_ack") >= cid
 
     # ---- production -------------------------------------------------------------
     def start_cable(self) -> int:
+        """The next cable, begun without waiting: the control process acks when it
+        has begun it (`cable_start_taken`), and a start it has not taken within
+        production.cable_start_timeout_s is `cable_start_overdue`. The seed given to it."""
         seed = self.next_seed
         self.next_seed += 1
-        self.send(Command.START_CABLE, seed)
+        self._start_cid = self.cmd_control.send(Command.START_CABLE, seed)
+        self._start_sent_mono = time.monotonic()
         return seed
+
+    def cable_start_taken(self) -> bool:
+        if self._start_cid is not None and self._acked(self._start_cid):
+            self._start_cid = None
+        return self._start_cid is None
+
+    def cable_start_overdue(self) -> bool:
+        return (not self.cable_start_taken()
+                and time.monotonic() - self._start_sent_mono > self._start_budget_s)
 
     def watch(self, timeout_s: float) -> str | None:
         """Wait timeout_s, then look at the children; the name of one that died."""
@@ -320,6 +349,9 @@ class CellService:
             dead = self.watch(WATCH_S)
             if dead is not None:
                 return self._child_died(dead)
+            if self.cable_start_overdue():
+                raise ServiceError(f"the control process did not begin cable seed "
+                                   f"{self.next_seed - 1} within {self._start_budget_s:g} s")
             recs, faults = self.collect()
             if recs:
                 cable_open = False
