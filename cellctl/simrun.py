@@ -268,7 +268,7 @@ def _main_hil(args) -> int:
         print(f"{s['scenario']} seed {s['seed']} over HIL: "
               f"{'SUCCESS' if s['success'] else 'FAILED'}  cycle {ct}  "
               f"commissioning {s['hil']['commissioning_s']:.2f} s  late device cycles "
-              f"{s['hil']['late_device_cycles']}")
+              f"{s['hil']['late_device_cycles']} (of {s['hil']['syncs']} SYNCs, per drive)")
         for e in s["events"]:
             print(f"  {e['t']:7.3f}  {e['kind']:<10} {e['wire'] or ''}")
     return 0 if s["success"] else 1

@@ -324,7 +324,7 @@ class Canopen402(MotionDriver):
         self._next_hb = 0.0
         self._scale = [m * 1e6 / r for m, r in zip(self._m, self.rated_mnm, strict=True)]
         self._limit = [a.max_torque_permille or 32767 for a in self.axes]
-        self._rx_seen = [0] * self.n_axes
+        self._rx_at_sync: list[int] | None = None  # each drive's TPDO1 count at the last SYNC
         self._sync_t = [0.0] * SYNC_RING    # when each SYNC was sent (host monotonic)
         self._syncs = 0
         self._base = [0] * self.n_axes      # SYNC index of each drive's first TPDO1 − 1
@@ -360,7 +360,7 @@ class Canopen402(MotionDriver):
             self._send_master_heartbeat(time.monotonic())
             time.sleep(0.002)
         self._base = [self._syncs - ln.rx1 for ln in self.links]
-        self._rx_seen = [ln.rx1 for ln in self.links]
+        self._rx_at_sync = None
 
     def _enable(self, node, timeout_s: float = 1.0) -> None:
         def sw() -> int:
@@ -432,6 +432,7 @@ class Canopen402(MotionDriver):
                 self._state.tau_nm = tuple(tau_nm)
                 return
             self._next_sync = max(self._next_sync + self.sync_period_s, now)
+        self._count_late()
         try:
             if self.tripped:
                 self._send_all(CW_QUICK_STOP, zero=True)
@@ -442,6 +443,18 @@ class Canopen402(MotionDriver):
             self.bus_errors += 1
             self.tripped |= MotionFault.BUS_ERROR
         self._state.tau_nm = tuple(tau_nm)
+
+    def _count_late(self) -> None:
+        """Before each SYNC: a drive that sent no TPDO since the previous SYNC came
+        late this cycle (the loop uses its newest state meanwhile). Counted per SYNC
+        cycle and drive, not per tick: with `sync_period_s` above the tick, the ticks
+        between SYNCs have nothing new to wait for. A TPDO lost for good is counted
+        once; a link that lags steadily shows in `JointState.age_s` instead."""
+        counts = [link.rx1 for link in self.links]
+        if self._rx_at_sync is not None:     # None: the first SYNC of the loop
+            self.late_cycles += sum(n == before
+                                    for n, before in zip(counts, self._rx_at_sync, strict=True))
+        self._rx_at_sync = counts
 
     def read(self, t: float) -> JointState:
         now = time.monotonic()
@@ -477,9 +490,6 @@ class Canopen402(MotionDriver):
                 flags |= MotionFault.HEARTBEAT_LOST
             if link.emcy_count:
                 flags |= MotionFault.EMERGENCY
-            if link.rx1 == self._rx_seen[i]:
-                self.late_cycles += 1        # this cycle's TPDO not here yet: use the newest
-            self._rx_seen[i] = link.rx1
         s.t_s = t
         s.q, s.qd = tuple(q), tuple(qd)
         s.age_s = now - oldest

@@ -139,6 +139,27 @@ def test_the_position_is_carried_forward_by_velocity_at_most_extrapolate_s(cell)
         m.cleanup()
 
 
+def test_late_cycles_count_sync_cycles_a_drive_left_unanswered_not_ticks(cell):
+    """SYNC every 4 ticks (the HIL config): the ticks between two SYNCs are not late
+    cycles (they were counted, 3 of every 4 per drive); a SYNC a drive leaves
+    unanswered is, once for that drive."""
+    m = master(cell, sync_period_s=0.004, stale_s=1.0)
+    m.configure()
+    m.activate()
+    try:
+        cycle(m, 80)
+        answered = m.read(0.0).late_cycles
+        assert answered <= 3, answered             # all ~20 SYNCs answered, bar a stall
+        cell.drives[1].silent = True               # drive 2 answers no SYNC for a while
+        cycle(m, 40)
+        cell.drives[1].silent = False
+        cycle(m, 40)
+        late = m.read(0.0).late_cycles - answered
+        assert 8 <= late <= 16, late               # the ~11 SYNCs it left unanswered
+    finally:
+        m.cleanup()
+
+
 def test_a_drive_that_refuses_a_value_fails_configure_by_name(cell):
     cell.drives[1].refuse.add((0x6060, 0))
     with pytest.raises(DriverConfigError, match=r"node 2: 0x6060:0 = 10: refused"):

@@ -108,10 +108,6 @@ def test_the_server_reports_the_worlds_events_at_exit(tmp_path):
     assert ev["disturbance"].startswith("green pulled out") and ev["seated"] == [False] * 4
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "known open (issue 9): on the session-nine machine, whose host steals 15-30 % of the "
-    "CPU, the HIL link falls behind (state_stale, joint_limit:2; commissioning 2.9-3.6 s) "
-    "for the session-eight build as for this one, 2 of 2 and 3 of 3 runs"))
 def test_experiment_1_over_hil_succeeds():
     """The paper's experiment 1 through the real cell's code path (canopen402, cia401,
     the shm camera, the control and vision processes) against the HIL server: every
@@ -121,5 +117,7 @@ def test_experiment_1_over_hil_succeeds():
     assert r["aligned_order"] == ["red", "white", "green", "black"]
     assert r["fault"] is None and r["hil"]["service_faults"] == []
     assert r["hil"]["syncs"] > 500 and r["hil"]["frames"] > 100
-    assert r["hil"]["late_device_cycles"] is not None
+    # SYNC cycles a drive left unanswered until the next: some on this link, not most
+    # (counting ticks without a new TPDO gave three in four with SYNC every 4 ticks)
+    assert 0 <= r["hil"]["late_device_cycles"] < 0.5 * 3 * r["hil"]["syncs"], r["hil"]
     json.dumps(r)                                  # the JSON of `cellctl sim --hil`

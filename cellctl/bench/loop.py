@@ -170,8 +170,9 @@ def render(res: dict) -> str:
     if hil is not None:
         head = (f"loop bench over HIL: one {hil['scenario']} cable ({hil['cable']}), "
                 f"{res['duration_s']:.1f} s, {res['ticks']['python']} ticks; commissioning "
-                f"{hil['commissioning_s']:.2f} s; late drive cycles (a drive's TPDO not yet "
-                f"in at its tick, counted per drive) {hil['late_device_cycles']}; no C loop "
+                f"{hil['commissioning_s']:.2f} s; late drive cycles (SYNCs a drive left "
+                f"unanswered until the next, counted per drive) {hil['late_device_cycles']}; "
+                f"no C loop "
                 f"over HIL (pausing the loop would stop the drives)")
     else:
         head = (f"loop bench: {res['duration_s']:.0f} s each in {res['windows']} alternating "

@@ -376,12 +376,14 @@ class ControlProcess:
         blk.data[off:off + len(pts)] = pts
         blk.end()
 
-    def _timing(self, late_us: float, tick_us: float, period_us: float, work_us: float) -> None:
+    def _timing(self, late_us: float, tick_us: float, period_us: float | None,
+                work_us: float) -> None:
         """Histograms in 1 µs bins (the last bin takes the rest): O(1), no allocation."""
         b = len(self._late_hist) - 1
         self._late_hist[min(int(late_us), b)] += 1
         self._comp_hist[min(int(tick_us), b)] += 1
-        self._per_hist[min(int(period_us), b)] += 1
+        if period_us is not None:
+            self._per_hist[min(int(period_us), b)] += 1
         self._work_hist[min(int(work_us), b)] += 1
         self._tticks[0] += 1
 
@@ -407,6 +409,7 @@ class ControlProcess:
         loop = self.loop
         dl.reanchor()                 # the schedule starts now, not at construction
         prev_wake = mono()
+        pauses = dl.pauses
         check_parent = 0
         while True:
             if self.suspended:
@@ -418,7 +421,10 @@ class ControlProcess:
                 continue
             late = dl.wait()
             wake = mono()
-            period_us = (wake - prev_wake) * 1e6
+            # a period that spans a pause (the simulated cell building the next cable's
+            # world, a bench's suspension) is not the loop's: it is not in the histogram
+            period_us = (wake - prev_wake) * 1e6 if dl.pauses == pauses else None
+            pauses = dl.pauses
             prev_wake = wake
             cmd = poll()
             if cmd is not None:

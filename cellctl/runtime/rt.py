@@ -94,11 +94,14 @@ class Deadlines:
         self.k = 0
         self.t0 = time.monotonic()
         self.reanchors = 0
+        self.pauses = 0       # reanchors asked for: a pause that is not a miss
 
     def reanchor(self) -> None:
-        """Start the schedule afresh from now (after a pause that is not a miss)."""
-        self.t0 = time.monotonic() - self.k * self.period
+        """Start the schedule afresh from now (after a pause that is not a miss): the
+        tick under way is the schedule's first, the next deadline a period on."""
+        self.t0 = time.monotonic() - (self.k - 1) * self.period
         self.reanchors += 1
+        self.pauses += 1
 
     def wait(self) -> float:
         """Sleep and spin to the next deadline; returns how late we woke (s)."""
