@@ -158,6 +158,38 @@ def test_a_tracked_end_under_another_wire_is_looked_for_beyond_it(cfg):
                if not e)
 
 
+def _detected_in_closed_loop(cfg, monkeypatch, seed: int, t_s: float) -> dict:
+    """The whole-frame detection of random cable `seed` as it lies `t_s` into its closed
+    loop with true tips (deterministic), with the truth and what the world has seated."""
+    import cellctl.simrun as simrun
+
+    seen: dict = {}
+    build = simrun.build_sim_loop
+
+    def capturing(cfg_, ctrl, cell, wires):
+        loop = build(cfg_, ctrl, cell, wires)
+        tick = loop.tick
+
+        def tick_and_look(t):
+            if not seen and t >= t_s:
+                r = CameraRenderer(cfg_, cell.recipe, cell.scenario.layout, seed=seed)
+                det = simrun.sim_detector(cfg_, cell.recipe, r)
+                world = cell.world
+                seen["tips"] = det.detect(r.render(world, t).image,
+                                          gripper_px=world.tool_px())
+                seen["truth"] = world.tips_px().copy()
+                seen["seated"] = list(world.seated())
+            return tick(t)
+
+        loop.tick = tick_and_look
+        return loop
+
+    monkeypatch.setattr(simrun, "build_sim_loop", capturing)
+    short = cfg.model_copy(update={"sim": cfg.sim.model_copy(update={"max_time_s": t_s + 0.1})})
+    simrun.run(short, "random", None, seed, vision="truth")
+    return seen
+
+
 def test_an_end_found_at_the_sheath_is_not_taken_for_a_tip(cfg, monkeypatch):
     """Unseen cable 62248: with Green and Black laid over seated White, the path from
     the sheath stopped at a crossing just outside it, and the farthest point of what
@@ -167,37 +199,35 @@ def test_an_end_found_at_the_sheath_is_not_taken_for_a_tip(cfg, monkeypatch):
     and what is found there has at most ROOTLESS_CONFIDENCE, which never counts for a
     wire seen before. (The cable as it lies 2.5 s into its closed loop
     with true tips, which is deterministic.)"""
-    import cellctl.simrun as simrun
     from cellctl.vision.pipeline import ROOTLESS_CONFIDENCE
 
-    seen = {}
-    build = simrun.build_sim_loop
-
-    def capturing(cfg_, ctrl, cell, wires):
-        loop = build(cfg_, ctrl, cell, wires)
-        tick = loop.tick
-
-        def tick_and_look(t):
-            if not seen and t >= 2.5:
-                r = CameraRenderer(cfg_, cell.recipe, cell.scenario.layout, seed=62248)
-                det = simrun.sim_detector(cfg_, cell.recipe, r)
-                world = cell.world
-                seen["tips"] = det.detect(r.render(world, t).image,
-                                          gripper_px=world.tool_px())
-                seen["truth"] = world.tips_px().copy()
-            return tick(t)
-
-        loop.tick = tick_and_look
-        return loop
-
-    monkeypatch.setattr(simrun, "build_sim_loop", capturing)
-    short = cfg.model_copy(update={"sim": cfg.sim.model_copy(update={"max_time_s": 2.6})})
-    simrun.run(short, "random", None, 62248, vision="truth")
+    seen = _detected_in_closed_loop(cfg, monkeypatch, 62248, 2.5)
     tips, truth = seen["tips"], seen["truth"]
     white = tips[1]
     assert not white.visible or white.confidence <= ROOTLESS_CONFIDENCE or math.hypot(
         white.x - truth[1][0], white.y - truth[1][1]) < 5.0
     assert tips[3].visible and tips[3].confidence >= 0.5   # Black, over it, still seen
+
+
+def test_a_wire_diving_under_a_black_tube_on_the_dark_fixture_is_covered_there(
+        cfg, monkeypatch):
+    """Unseen cables 64002 and 64013: seated White runs under Black where Black lies on
+    the dark fixture. There Black's tube shows in black's band only as two dark rims of
+    two pixels (its highlight is in no band); the whole-frame search tested coverage
+    against the wires' median-cleaned masks, which drop such rims, and reported where
+    White disappears, ~100 px from its tip, as sure and uncovered (1.0): White was taken
+    for out and re-seated until `reseat_limit`. The search now tests against the bands
+    as they are, as the tracking window does. (The cable 3.2 s into its closed loop with
+    true tips, which is deterministic.)"""
+    from cellctl.vision.occlusion import COVERED_END_CONFIDENCE
+
+    seen = _detected_in_closed_loop(cfg, monkeypatch, 64013, 3.2)
+    white, truth = seen["tips"][1], seen["truth"][1]
+    assert seen["seated"][1]
+    off = math.hypot(white.x - truth[0], white.y - truth[1]) if white.visible else 0.0
+    # where White disappears, 99 px from its tip: covered, and unsure
+    assert off < 5.0 or (white.covered and white.confidence <= COVERED_END_CONFIDENCE), (
+        off, white)
 
 
 def test_a_wire_whose_path_stops_at_its_root_is_looked_for_apart_from_the_sheath(cfg):

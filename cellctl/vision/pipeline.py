@@ -349,7 +349,8 @@ class WireDetector:
         self._luts = _lut3(normalise_lut(self._table))
         norm = self._normalised(bgr)
         lab = cv2.cvtColor(norm, cv2.COLOR_BGR2Lab)
-        raw = [self._clean(cv2.inRange(lab, lo, hi), g, scale=2) for lo, hi in self._bounds]
+        banded = [cv2.inRange(lab, lo, hi) for lo, hi in self._bounds]
+        raw = [self._clean(b, g, scale=2) for b in banded]
         union_raw = np.bitwise_or.reduce(raw) if raw else np.zeros(lab.shape[:2], np.uint8)
         if self._sheath_at is None or self._frame_no - self._sheath_at >= SHEATH_EVERY:
             self._locate_sheath(lab, union_raw)
@@ -361,11 +362,15 @@ class WireDetector:
                                      pad=int(3 * CELL + 8 * self.r_bin))
         origin = np.array([x0, y0], float)
         raw = [np.ascontiguousarray(m[y0:y1, x0:x1]) for m in raw]
+        banded = [m[y0:y1, x0:x1] for m in banded]
         union_raw = np.ascontiguousarray(union_raw[y0:y1, x0:x1])
         norm = np.ascontiguousarray(norm[y0:y1, x0:x1])
         g_box = None if g is None else np.asarray(g, float) - origin
         gripper = self._gripper_disk(union_raw.shape, g_box)
-        lying = lying_wires(union_raw, self.r_bin)   # what may lie over a wire's end
+        # what may lie over a wire's end, cleaned: its own colour beyond its evidence
+        # counts too (the wire runs on there: unseen cable 64346, Red's evidence cut
+        # short beside held White)
+        lying_cleaned = lying_wires(union_raw, self.r_bin)
         out = {}
         for i in todo:
             # what may lie over this wire: the other wires, the gripper
@@ -384,6 +389,7 @@ class WireDetector:
                 out[i] = WireTip(self.colors.wires[i].name, 2.0 * g[0] + 0.5,
                                  2.0 * g[1] + 0.5, True, 0.5, at_gripper=True)
                 continue
+            lying = lying_cleaned | self._lying_over(banded, i)
             tip = self._refine_end(i, mask, norm, ex, ey, back, g_box, others=lying,
                                    origin=origin)
             if tip.visible and self._at_sheath(tip.x, tip.y):
@@ -391,6 +397,19 @@ class WireDetector:
                                                   lying, origin)
             out[i] = tip
         return out
+
+    def _lying_over(self, banded: list[np.ndarray], i: int) -> np.ndarray:
+        """What may lie over wire i's end: the other wires in their colours' bands as
+        they are, before the median that cleans a wire's own mask — as the tracking
+        window tests it. The median drops a black tube's two-pixel dark rims on a dark
+        fixture (its highlight is in no band), and a wire diving under it was read
+        as ending there, sure (unseen cables 64002, 64013: a seated White read 80-100 px
+        off its groove, re-seated until `reseat_limit`)."""
+        others = np.zeros_like(banded[i])
+        for j, b in enumerate(banded):
+            if j != i:
+                others |= b
+        return lying_wires(others, self.r_bin)
 
     def _end_apart_from_sheath(self, i: int, mask: np.ndarray, norm: np.ndarray, start,
                                g, others, origin) -> WireTip:
