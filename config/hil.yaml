@@ -112,7 +112,11 @@ drivers:
       feedback_bit: 1                     # the jaw switch
   camera:
     name: shm
-    options: {name: cellctl_hil_camera}
+    # a camera silent for 0.5 s (the driver's default) ended the vision process on a
+    # loaded 2-core machine; beyond loop.vision_lost_s (1 s) the loop's own
+    # supervision holds the arm and names the fault (vision_lost), and a shorter
+    # stall only holds it
+    options: {name: cellctl_hil_camera, stall_timeout_s: 2.0}
 
 hil:
   host: 127.0.0.1

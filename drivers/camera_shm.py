@@ -81,7 +81,10 @@ class ShmCamera(CameraDriver):
             try:
                 self.shm = shared_memory.SharedMemory(name=self.name)
                 break
-            except FileNotFoundError:
+            except (FileNotFoundError, ValueError):
+                # ValueError: the block exists but is not sized yet ("cannot mmap an
+                # empty file": the writer creates it, then sets its size; a loaded
+                # machine was seen opening it in between)
                 if time.monotonic() > deadline:
                     raise DeviceNotFound(f"shm camera: no block {self.name!r} (is the HIL "
                                          "server running?)") from None

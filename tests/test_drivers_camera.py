@@ -220,3 +220,54 @@ def test_sim_camera_renders_once_per_frame_period(cfg):
         world.step()
     b = cam.latest()
     assert b.id == 2 and b.t == pytest.approx(1 / 60)
+
+
+def test_shm_camera_waits_for_a_block_that_is_not_sized_yet():
+    """The HIL camera's block is created, then sized (two calls, not one): a reader on
+    a loaded machine opened it in between and failed with ValueError ("cannot mmap an
+    empty file") instead of waiting for it as for a block not there yet."""
+    import threading
+    import time
+    import uuid
+
+    from drivers.camera_shm import ShmCameraWriter
+
+    name = f"cellctl_test_{uuid.uuid4().hex[:8]}"
+    path = f"/dev/shm/{name}"
+    if not os.path.isdir("/dev/shm"):
+        pytest.skip("no /dev/shm")
+    fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_RDWR, 0o600)   # created, size 0
+    writer: list[ShmCameraWriter] = []
+
+    def size_it_later() -> None:
+        time.sleep(0.3)
+        os.close(fd)
+        os.unlink(path)
+        writer.append(ShmCameraWriter(name, 64, 48))   # created and sized
+        writer[0].write(np.full((48, 64), 7, np.uint8), 12.5, 3, "BayerBG8")
+
+    t = threading.Thread(target=size_it_later)
+    cam = registry.make("camera", "shm", name=name, connect_timeout_s=3.0)
+    t.start()
+    try:
+        time.sleep(0.05)                  # the reader meets the empty block first
+        cam.configure()
+        cam.activate()
+        t.join()
+        deadline = time.monotonic() + 1.0
+        f = cam.latest()
+        while f is None and time.monotonic() < deadline:
+            time.sleep(0.01)
+            f = cam.latest()
+        assert f is not None and f.id == 3 and f.t == 12.5 and f.image.shape == (48, 64)
+        assert int(f.image[0, 0]) == 7
+    finally:
+        t.join()
+        cam.cleanup()
+        if writer:
+            # reader and writer share this process's resource tracker here, and the
+            # reader unregistered the writer's block (in HIL they are two processes)
+            from multiprocessing import resource_tracker
+
+            resource_tracker.register(writer[0].shm._name, "shared_memory")
+            writer[0].close()
