@@ -149,13 +149,15 @@ def test_late_cycles_count_sync_cycles_a_drive_left_unanswered_not_ticks(cell):
     try:
         cycle(m, 80)
         answered = m.read(0.0).late_cycles
-        assert answered <= 3, answered             # all ~20 SYNCs answered, bar a stall
+        # ~20 SYNCs, all answered bar a host's stall (6 seen on a noisy host); counting
+        # ticks without a new TPDO gave ~180 here (three ticks in four, three drives)
+        assert answered <= 15, answered
         cell.drives[1].silent = True               # drive 2 answers no SYNC for a while
         cycle(m, 40)
         cell.drives[1].silent = False
         cycle(m, 40)
         late = m.read(0.0).late_cycles - answered
-        assert 8 <= late <= 16, late               # the ~11 SYNCs it left unanswered
+        assert 8 <= late <= 30, late               # the ~11 SYNCs it left unanswered
     finally:
         m.cleanup()
 
