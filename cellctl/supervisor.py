@@ -36,7 +36,7 @@ from cellctl.config import load_config
 from cellctl.errors import CellctlError
 from cellctl.handoff import Webhook
 from cellctl.runtime.channels import Command
-from cellctl.runtime.faults import CELL_FAULTS, FAULT_CODE, Fault
+from cellctl.runtime.faults import CELL_FAULTS, FAULT_CODE
 from cellctl.runtime.service import (
     CableRecord,
     CellService,
@@ -229,15 +229,18 @@ class CellSupervisor:
             self._last_error = detail
             self.opts.log({"event": "error", "message": f"supervisor: {detail}",
                            "traceback": traceback.format_exc()})
-        if self.state is CellState.FAULT:
-            return
-        self.store.add_fault(FaultRecord("supervisor_error", "supervisor_error",
-                                         CELL_FAULTS["supervisor_error"], detail, False,
-                                         None, time.time()))
+        if self.state is not CellState.FAULT:
+            self._raise_cell_fault("supervisor_error", detail)
+
+    def _raise_cell_fault(self, name: str, detail: str) -> None:
+        """A cell fault the supervisor itself names (no flight recorder): recorded, a
+        plain stop asked of a control process still there, the cell in FAULT."""
+        meaning = CELL_FAULTS[name]
+        self.store.add_fault(FaultRecord(name, name, meaning, detail, False, None,
+                                         time.time()))
         if self.runtime is not None and self.runtime.alive("control"):
             self.runtime.post(Command.STOP)
-        self._cell_fault("supervisor_error", "supervisor_error",
-                         CELL_FAULTS["supervisor_error"], None)
+        self._cell_fault(name, name, meaning, None)
 
     def _start_runtime(self) -> None:
         self._set_state(CellState.STARTING)
@@ -460,13 +463,10 @@ class CellSupervisor:
             rt.send(Command.STOP, FAULT_CODE["vision_process_died"])
             self._set_state(CellState.STOPPING)
             return
-        f = Fault(f"{name}_process_died", time.monotonic(),
-                  detail=f"exit code {rt.procs[name].returncode}")
-        self.store.add_fault(FaultRecord(f.name, f.label, f.meaning, f.detail, False, None,
-                                         time.time()))
-        self.opts.log({"event": "fault", "fault": f.label, "meaning": f.meaning,
-                       "detail": f.detail})
-        self._cell_fault(f.name, f.label, f.meaning, None)
+        fault, detail = f"{name}_process_died", f"exit code {rt.procs[name].returncode}"
+        self.opts.log({"event": "fault", "fault": fault, "meaning": CELL_FAULTS[fault],
+                       "detail": detail})
+        self._raise_cell_fault(fault, detail)       # no control process left to stop
 
     # ---- the production cycle ---------------------------------------------------------
     def _step(self) -> None:
@@ -520,12 +520,7 @@ class CellSupervisor:
         self.opts.log({"event": "fault", "fault": "start_not_taken",
                        "meaning": CELL_FAULTS["start_not_taken"],
                        "detail": f"cable {self.cable.cable_id} seed {self.cable.seed}"})
-        self.store.add_fault(FaultRecord("start_not_taken", "start_not_taken",
-                                         CELL_FAULTS["start_not_taken"],
-                                         f"seed {self.cable.seed}", False, None, time.time()))
-        rt.post(Command.STOP)       # a plain stop: the fault is named here
-        self._cell_fault("start_not_taken", "start_not_taken",
-                         CELL_FAULTS["start_not_taken"], None)
+        self._raise_cell_fault("start_not_taken", f"seed {self.cable.seed}")
 
     def _check_cycle_time(self) -> None:
         """Too long in the cell: a controlled stop whose fault (with the flight

@@ -324,7 +324,8 @@ class Canopen402(MotionDriver):
         self._next_hb = 0.0
         self._scale = [m * 1e6 / r for m, r in zip(self._m, self.rated_mnm, strict=True)]
         self._limit = [a.max_torque_permille or 32767 for a in self.axes]
-        self._rx_at_sync: list[int] | None = None  # each drive's TPDO1 count at the last SYNC
+        self._rx_at_sync = [0] * self.n_axes  # each drive's TPDO1 count at the last SYNC
+        self._late_armed = False
         self._sync_t = [0.0] * SYNC_RING    # when each SYNC was sent (host monotonic)
         self._syncs = 0
         self._base = [0] * self.n_axes      # SYNC index of each drive's first TPDO1 − 1
@@ -360,7 +361,7 @@ class Canopen402(MotionDriver):
             self._send_master_heartbeat(time.monotonic())
             time.sleep(0.002)
         self._base = [self._syncs - ln.rx1 for ln in self.links]
-        self._rx_at_sync = None
+        self._late_armed = False
 
     def _enable(self, node, timeout_s: float = 1.0) -> None:
         def sw() -> int:
@@ -450,11 +451,12 @@ class Canopen402(MotionDriver):
         cycle and drive, not per tick: with `sync_period_s` above the tick, the ticks
         between SYNCs have nothing new to wait for. A TPDO lost for good is counted
         once; a link that lags steadily shows in `JointState.age_s` instead."""
-        counts = [link.rx1 for link in self.links]
-        if self._rx_at_sync is not None:     # None: the first SYNC of the loop
-            self.late_cycles += sum(n == before
-                                    for n, before in zip(counts, self._rx_at_sync, strict=True))
-        self._rx_at_sync = counts
+        seen = self._rx_at_sync               # updated in place: no allocation per SYNC
+        for i, link in enumerate(self.links):
+            if self._late_armed and link.rx1 == seen[i]:
+                self.late_cycles += 1
+            seen[i] = link.rx1
+        self._late_armed = True              # the loop's first SYNC has no previous one
 
     def read(self, t: float) -> JointState:
         now = time.monotonic()
