@@ -231,10 +231,13 @@ class Telemetry:
         if now >= cur.next_state:
             cur.next_state = max(cur.next_state + cur.state_dt, now)
             st = self._new_tick(view, cur.last_tick, "state")
+            # stamped after the read, not with `now`: a sampler preempted in between
+            # read a tick newer than `now`, and the sample looked older than its tick
+            sampled_mono_s = time.monotonic()
             if st is not None:
                 cell = sup.status()
                 self.offer("state", {
-                    "sampled_mono_s": now, "state": cell.get("state"),
+                    "sampled_mono_s": sampled_mono_s, "state": cell.get("state"),
                     "ready": cell.get("ready"),
                     "cable_id": (cell.get("cable") or {}).get("cable_id"),
                     **{k: st[k] for k in ("tick", "t_s", "wall_mono_s", "mode", "q", "qd",

@@ -160,12 +160,12 @@ def test_no_thread_of_the_service_runs_on_the_loops_core(cells):
     assert on_loop_core == []
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "known flaky on the session-nine machine: once of two runs the median from sampling "
-    "came out above the median end to end (1.33 against 1.17 ms, 75 samples)"))
 def test_the_state_probe_measures_a_cell_from_its_own_process(cells):
     """`bench service`'s subscriber (cellctl/bench/state_probe.py): a process of its own
-    that reports how old each `state` sample is, tick → subscriber."""
+    that reports how old each `state` sample is, tick → subscriber. Each sample's
+    three ages are ordered, so their medians are (once of two runs they were not: the
+    sampler stamped its read before it made it, and a tick published in between
+    looked newer than the read)."""
     a, _ = cells
     probe = subprocess.Popen([sys.executable, "-m", "cellctl.bench.state_probe",
                               a.zenoh_endpoint, "cellctl/line1/cellA/state", "10"],

@@ -230,6 +230,21 @@ def test_a_wire_diving_under_a_black_tube_on_the_dark_fixture_is_covered_there(
         off, white)
 
 
+def test_a_wire_with_its_side_under_a_neighbour_is_read_to_its_end(cfg, monkeypatch):
+    """Unseen cable 65037: Black, seated last, lies over the side of seated Green for
+    Green's last ~13 px. Green's mask narrows there to half its width, and the tip step
+    took the narrowing for insulation ending in bare conductor: Green was read 21 px
+    short of its tip, at up to 0.8 in the tracking window, taken for out of its groove
+    and re-seated until `reseat_limit`. One edge running straight on while the other
+    steps in is a side under a neighbour, not a conductor (which is concentric). (The
+    cable 5.6 s into its closed loop with true tips, which is deterministic.)"""
+    seen = _detected_in_closed_loop(cfg, monkeypatch, 65037, 5.6)
+    green, truth = seen["tips"][2], seen["truth"][2]
+    assert seen["seated"][2] and seen["seated"][3]
+    assert green.visible
+    assert math.hypot(green.x - truth[0], green.y - truth[1]) < 8.0, (green, truth)
+
+
 def test_a_wire_whose_path_stops_at_its_root_is_looked_for_apart_from_the_sheath(cfg):
     """Unseen cable 62424: Red's path from the sheath got no farther than its root (a
     crossing just outside the sheath it could not bridge). Reported there (0.01,

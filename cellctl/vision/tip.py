@@ -9,6 +9,8 @@ Given the wire's mask pixels near its free end and the lighting-normalised image
    six radii back; the insulation ends after the last step at 70 % of the wire's
    width. Bare conductor beyond it is about half as wide, so it is not taken for
    insulation even when its colour falls in the wire's band (tinned copper in white's).
+   A narrowing from one side only that keeps its width is the wire running on with a
+   side under a neighbour: not an end.
 3. The axis from the silhouette: across the wire at 1.2–3.6 radii behind that end,
    each edge where the colour, coming in from beside the wire, steps towards the
    insulation's (its steepest rise: a soft shadow beside it ramps slowly); a line
@@ -275,6 +277,46 @@ def _insulation_between(image, f: np.ndarray, s: np.ndarray, s_from: float, s_to
     return not (span.any() and float(f[span].mean()) > 0.15)
 
 
+ONE_SIDE_R = 1.5      # the shortest narrowing (radii) taken for a side under a neighbour
+
+
+def _cut_off_one_side(bins: np.ndarray, q: np.ndarray, width: np.ndarray, last_wide: int,
+                      w_body: float, r: float) -> bool:
+    """Whether the mask's narrowing after bin `last_wide` is the wire running on with
+    one side under a neighbour laid over it, not its insulation ending: one silhouette
+    edge runs straight on while the other steps in, and the narrow part keeps its width
+    for a stretch. Bare conductor narrows from both sides (it is concentric); an angled
+    cut narrows from one side but tapers to its point. (Unseen cable 65037: seated
+    Green with its side under Black for its last 13 px was read ending there, 21 px
+    short, sure — taken for out of its groove and re-seated until `reseat_limit`.)
+    `bins`, `q`: each pixel's step along the wire and offset across it."""
+    n = len(width)
+    seen = np.nonzero(width > 0)[0]
+    cap = math.ceil(0.5 * r)          # the narrow part's own end rounds off
+    run = np.arange(last_wide + 1, max(last_wide + 1, int(seen[-1]) + 1 - cap))
+    run = run[width[run] > 0]
+    if len(run) < ONE_SIDE_R * r:
+        return False
+    lo, hi = np.full(n, np.inf), np.full(n, -np.inf)
+    ok = bins >= 0
+    np.minimum.at(lo, bins[ok], q[ok])
+    np.maximum.at(hi, bins[ok], q[ok])
+    # the edges just before the step and just after it: over a short stretch a
+    # direction a little off does not tilt them much
+    step = round(0.8 * r)
+    before = np.arange(max(0, last_wide - step), last_wide)
+    before = before[width[before] > 0]
+    after = run[:step]
+    w_run = np.sort(width[run])
+    steady = w_run[int(0.8 * (len(w_run) - 1))] - w_run[int(0.2 * (len(w_run) - 1))]
+    if len(before) == 0 or steady > 0.3 * w_body:
+        return False
+    d_lo = float(np.median(lo[after]) - np.median(lo[before]))  # > 0: that edge stepped in
+    d_hi = float(np.median(hi[before]) - np.median(hi[after]))
+    small, large = sorted((d_lo, d_hi))
+    return large >= 0.25 * w_body and small <= 0.25 * large
+
+
 def insulation_end(xs: np.ndarray, ys: np.ndarray, ex: float, ey: float, hint_x: float,
                    hint_y: float, r: float, image: np.ndarray) -> Cap:
     """The tip of the wire whose mask pixels (xs, ys) end near (ex, ey), heading
@@ -301,6 +343,8 @@ def insulation_end(xs: np.ndarray, ys: np.ndarray, ex: float, ey: float, hint_x:
               else 2.0 * r)
     wide = np.nonzero(width >= NARROW * w_body)[0]
     s_end = float(s_bins[wide[-1]]) + 0.5 if len(wide) else s_far
+    if len(wide) and _cut_off_one_side(bins, across[near] - q0, width, wide[-1], w_body, r):
+        s_end = s_far
     # the insulation's colour: the median over its section behind the end (the
     # specular stripe is a minority of it)
     sec = np.nonzero(body & near)[0][::3]     # every third pixel is plenty for a median
