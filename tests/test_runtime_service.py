@@ -146,16 +146,14 @@ def test_cellctl_run_three_cables_with_rendered_vision(tmp_path):
     assert last["exit_code"] == 0
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "known open bug (README, Known limits of the vision): on the session-nine machine "
-    "cable 1052 is still reported done with Black out on some runs, by the session-eight "
-    "build as by this one (2 of 2 and 2 of 4 runs); it passed 3 of 3 where it was written"))
 def test_a_cable_with_a_wire_out_is_not_done_while_the_vision_doubts_it(tmp_path):
     """Unseen cable 1052: Black, released short, lies on the dark fixture, seen there
     only unsure; eq. (8) went home before those sightings counted, and the service
-    reported the cable done with Black out, on every run. It now waits at home while
-    the vision process doubts a seated wire: Black is taken for out and handled
-    again (here until `reseat_limit`: the detector reads its end 17 px off)."""
+    reported the cable done with Black out, on every run. It waits at home while the
+    vision process doubts a seated wire, and a doubt that outlasts the wait calls the
+    wire out (before, the cable was then done anyway: Black out on 2 of 4 runs on
+    session nine's machine, 3 of 3 on session eleven's). Black is taken for out and
+    handled again (here until `reseat_limit`: the detector reads its end 17 px off)."""
     p = cellctl("run", "--cables", "1", "--first-seed", "1052", "--data-dir", str(tmp_path))
     out, err = p.communicate(timeout=120)
     assert p.returncode in (0, 1), err              # 1: the cable was rejected

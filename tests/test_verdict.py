@@ -16,14 +16,20 @@ def test_done_at_home_at_once_without_doubt():
     assert v.done(1.0, doubt=False)
 
 
-def test_a_doubt_holds_the_cable_until_it_clears_or_the_wait_is_over():
+def test_a_doubt_holds_the_cable_until_it_clears_and_one_that_outlasts_the_wait_is_overdue():
+    """Unseen cable 1052 was reported done with Black out whenever the wait ran out
+    before its escape (3 of 3 runs on session eleven's machine): an unresolved doubt
+    never makes a cable done; it is overdue, and the caller calls the wire out."""
     v = HomeVerdict(max_wait_s=0.6)
     v.decided(2.0, home=True)
-    assert not v.done(2.1, doubt=True)
+    assert not v.done(2.1, doubt=True) and not v.overdue(2.1, doubt=True)
     assert v.done(2.2, doubt=False)                 # cleared: done
     v.decided(3.0, home=True)
-    assert not v.done(3.59, doubt=True)
-    assert v.done(3.6, doubt=True)                  # never resolved: done, as before
+    assert not v.overdue(3.59, doubt=True)
+    assert v.overdue(3.6, doubt=True) and not v.done(3.6, doubt=True)
+    assert not v.overdue(3.6, doubt=False) and v.done(3.6, doubt=False)
+    v.reset()                                       # called out: wait for the next home
+    assert not v.overdue(9.0, doubt=True) and not v.done(9.0, doubt=False)
 
 
 def test_an_escape_at_home_takes_the_cable_up_again():
@@ -66,4 +72,5 @@ def test_no_wait_configured_is_done_at_home_at_once():
     assert load_config(None).loop.home_doubt_wait_s == 0.6
     v = HomeVerdict(max_wait_s=0.0)                  # loop.home_doubt_wait_s: 0
     v.decided(1.0, home=True)
-    assert v.done(1.0, doubt=True)
+    assert v.done(1.0, doubt=True) and not v.overdue(5.0, doubt=True)
+

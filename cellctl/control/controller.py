@@ -173,6 +173,11 @@ class TwoLevelController:
         """Per wire: released at its groove and not seen to escape since."""
         return list(self.seq.seated)
 
+    def call_out(self, i: int) -> None:
+        """Take seated wire i for out of its groove from the next step on, as an escape
+        seen (the service's verdict at home: the vision doubted it for too long)."""
+        self.seq.call_out(i)
+
     @property
     def wires_known(self) -> list[bool]:
         """Per wire: seen at least once since reset() (its last position holds)."""

@@ -59,6 +59,7 @@ class GripSequencer:
         self.losses = [0] * self.n  # lost grips per wire in this cable
         self.seats = [0] * self.n   # times each wire was released at its groove
         self.fault: str | None = None
+        self._called_out: int | None = None   # call_out(): an escape for the next step
         self.switches = 0  # counts gate changes: x_o may step there (no derivative across)
         for i in range(self.n):
             self.grip_ok[i] = False
@@ -126,12 +127,29 @@ class GripSequencer:
             else:
                 self.escape_since[j] = None
         if found is not None:
-            self.seated[found] = False
-            self.off_groove[found] = st.raw_a[found] <= 0.5
-            self.escape_since[found] = None
-            self.defer[found] = False  # an escaped wire may interrupt the held one
-            self.switches += 1
+            self._mark_escaped(found, off_groove=st.raw_a[found] <= 0.5)
         return found
+
+    def _mark_escaped(self, j: int, off_groove: bool) -> None:
+        self.seated[j] = False
+        self.off_groove[j] = off_groove
+        self.escape_since[j] = None
+        self.defer[j] = False  # an escaped wire may interrupt the held one
+        self.switches += 1
+
+    def call_out(self, j: int) -> None:
+        """Take seated wire j for out of its groove at the next step, reported as its
+        escape: something outside the sequencer (the service's verdict at home) holds
+        it out. Not aligned until seated again, whatever eq. (7) makes of its tip."""
+        if self.seated[j]:
+            self._called_out = j
+
+    def _take_called_out(self) -> int | None:
+        j, self._called_out = self._called_out, None
+        if j is None or not self.seated[j]:
+            return None
+        self._mark_escaped(j, off_groove=True)
+        return j
 
     def update(self, t: float, x: float, y: float, speed: float, target: int | None,
                wires: list, grooves: list, known: list, st: CompositeState,
@@ -147,8 +165,8 @@ class GripSequencer:
         # Escapes need a_j above ½ for escape_window_s (30 ms): a look every 4 steps
         # is as good, and the scan over every seated wire is the sequencer's costliest part.
         self._esc_tick += 1
-        escaped = None
-        if self._esc_tick >= 4 or self.phase is Phase.MANIPULATE:
+        escaped = self._take_called_out()
+        if escaped is None and (self._esc_tick >= 4 or self.phase is Phase.MANIPULATE):
             self._esc_tick = 0
             escaped = self._escapes(t, st, x, y, wires, grooves)
         event = (Decision.ESCAPED, escaped) if escaped is not None else None

@@ -249,8 +249,8 @@ class ControlProcess:
             # verdict; on the simulated cell `seated_truth` in the record says what the
             # world holds)
             self.verdict.decided(self.t, kind is Decision.HOME)
-        if book.active and self.verdict.done(self.t, self.wires.doubt):
-            self._finish("done", None)
+        if book.active:
+            self._judge_at_home()
         self._take_fault()
         if book.active and self.t - book.t_start >= self.max_time_s:
             f = Fault("timeout", self.t, recorder=loop.recorder.snapshot())
@@ -258,6 +258,17 @@ class ControlProcess:
             loop.end_cable(self._q())
             self._publish_fault(f)
             self._finish("rejected", f)
+
+    def _judge_at_home(self) -> None:
+        """At home: the cable done once the vision doubts no seated wire; a doubt that
+        outlasts the wait calls the doubted wires out (cellctl.runtime.verdict)."""
+        doubt = self.wires.doubt
+        if self.verdict.done(self.t, doubt):
+            self._finish("done", None)
+        elif self.verdict.overdue(self.t, doubt):
+            for i in self.wires.doubted:
+                self.ctrl.call_out(i)
+            self.verdict.reset()
 
     def _take_fault(self) -> None:
         """A fault raised by a tick or a command: published with its recorder, and

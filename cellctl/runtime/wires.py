@@ -82,14 +82,16 @@ class SharedWires:
         self.cable_id = -1.0
         self._n = n
         self._last_frame_id = -1.0
-        # the vision process doubts that a seated wire is still in its groove
+        # the vision process doubts that a seated wire is still in its groove: which
         self.doubt = False
+        self.doubted: list[int] = []
 
     def reset(self, t: float) -> None:
         self.est.reset()
         self.t_last_frame = t
         self.fault_name = None
         self.doubt = False
+        self.doubted = []
 
     def _view(self, name: str) -> np.ndarray:
         off, size = self._o[name]
@@ -118,7 +120,8 @@ class SharedWires:
                             self._view("t_seen").tolist(), int(self._view("carrier")[0]),
                             float(off[0]), float(off[1]), self._view("offset_ok")[0] > 0.5,
                             self._view("dir").tolist())
-        self.doubt = bool((self._view("doubt") > 0.5).any())
+        self.doubted = [i for i, d in enumerate(self._view("doubt")) if d > 0.5]
+        self.doubt = bool(self.doubted)
         if frame != self._last_frame_id:
             self._last_frame_id = frame
             self.t_last_frame = t
