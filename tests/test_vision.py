@@ -245,6 +245,23 @@ def test_a_wire_with_its_side_under_a_neighbour_is_read_to_its_end(cfg, monkeypa
     assert math.hypot(green.x - truth[0], green.y - truth[1]) < 8.0, (green, truth)
 
 
+def test_a_wire_going_under_a_neighbour_along_its_side_is_not_read_sure_there(
+        cfg, monkeypatch):
+    """Unseen cable 66058: seated Green runs on to its groove along the right side of
+    seated Black, which covers more and more of it (the wire bends there, so the edge
+    that stays bends too). Its end was read where the narrowing began, 86 px from the
+    tip, at up to 1.0 on frames where the gripper, bringing Red to its groove, hid
+    the part of Black beside it: taken for out, and Red grasped in its place again and
+    again until `reseat_limit`. Followed on to where it is covered, it is a covered end,
+    unsure. (The cable 3.65 s into its closed loop with true tips, which is
+    deterministic: the gripper beside it.)"""
+    seen = _detected_in_closed_loop(cfg, monkeypatch, 66058, 3.65)
+    green, truth = seen["tips"][2], seen["truth"][2]
+    assert seen["seated"][2] and seen["seated"][3]
+    off = math.hypot(green.x - truth[0], green.y - truth[1]) if green.visible else 0.0
+    assert off < 8.0 or green.confidence < cfg.vision.min_confidence, (off, green)
+
+
 def test_a_wire_whose_path_stops_at_its_root_is_looked_for_apart_from_the_sheath(cfg):
     """Unseen cable 62424: Red's path from the sheath got no farther than its root (a
     crossing just outside the sheath it could not bridge). Reported there (0.01,

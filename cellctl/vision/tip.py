@@ -288,8 +288,11 @@ def _cut_off_one_side(bins: np.ndarray, q: np.ndarray, width: np.ndarray, last_w
     for a stretch. Bare conductor narrows from both sides (it is concentric); an angled
     cut narrows from one side but tapers to its point. (Unseen cable 65037: seated
     Green with its side under Black for its last 13 px was read ending there, 21 px
-    short, sure — taken for out of its groove and re-seated until `reseat_limit`.)
-    `bins`, `q`: each pixel's step along the wire and offset across it."""
+    short, sure — taken for out of its groove and re-seated until `reseat_limit`.
+    Unseen cable 66058: Green bending along Black's side, the edge that stays moving
+    in by a third of the other's step; read 86 px short at 1.0 where the gripper hid
+    Black beside it.) `bins`, `q`: each pixel's step along the wire and offset across
+    it."""
     n = len(width)
     seen = np.nonzero(width > 0)[0]
     cap = math.ceil(0.5 * r)          # the narrow part's own end rounds off
@@ -314,7 +317,8 @@ def _cut_off_one_side(bins: np.ndarray, q: np.ndarray, width: np.ndarray, last_w
     d_lo = float(np.median(lo[after]) - np.median(lo[before]))  # > 0: that edge stepped in
     d_hi = float(np.median(hi[before]) - np.median(hi[after]))
     small, large = sorted((d_lo, d_hi))
-    return large >= 0.25 * w_body and small <= 0.25 * large
+    # concentric conductor: both edges step in alike (small ≈ large)
+    return large >= 0.25 * w_body and small <= 0.4 * large
 
 
 def insulation_end(xs: np.ndarray, ys: np.ndarray, ex: float, ey: float, hint_x: float,
