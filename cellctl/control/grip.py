@@ -59,7 +59,7 @@ class GripSequencer:
         self.losses = [0] * self.n  # lost grips per wire in this cable
         self.seats = [0] * self.n   # times each wire was released at its groove
         self.fault: str | None = None
-        self._called_out: int | None = None   # call_out(): an escape for the next step
+        self._called_out: list[int] = []   # call_out(): escapes for the next steps
         self.switches = 0  # counts gate changes: x_o may step there (no derivative across)
         for i in range(self.n):
             self.grip_ok[i] = False
@@ -141,15 +141,18 @@ class GripSequencer:
         """Take seated wire j for out of its groove at the next step, reported as its
         escape: something outside the sequencer (the service's verdict at home) holds
         it out. Not aligned until seated again, whatever eq. (7) makes of its tip."""
-        if self.seated[j]:
-            self._called_out = j
+        if self.seated[j] and j not in self._called_out:
+            self._called_out.append(j)
 
     def _take_called_out(self) -> int | None:
-        j, self._called_out = self._called_out, None
-        if j is None or not self.seated[j]:
-            return None
-        self._mark_escaped(j, off_groove=True)
-        return j
+        """The next wire called out that is still seated (one per step: a step
+        reports one decision), taken for out."""
+        while self._called_out:
+            j = self._called_out.pop(0)
+            if self.seated[j]:
+                self._mark_escaped(j, off_groove=True)
+                return j
+        return None
 
     def update(self, t: float, x: float, y: float, speed: float, target: int | None,
                wires: list, grooves: list, known: list, st: CompositeState,
