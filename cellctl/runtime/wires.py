@@ -48,6 +48,11 @@ class FeedWires:
         return est.predict(t)
 
     @property
+    def doubt(self) -> bool:
+        """The vision process doubts some seated wire is still in its groove."""
+        return bool(self.doubted)
+
+    @property
     def dirs(self) -> list:
         return self.est.dirs
 
@@ -82,15 +87,13 @@ class SharedWires:
         self.cable_id = -1.0
         self._n = n
         self._last_frame_id = -1.0
-        # the vision process doubts that a seated wire is still in its groove: which
-        self.doubt = False
+        # the seated wires the vision process doubts are still in their grooves
         self.doubted: list[int] = []
 
     def reset(self, t: float) -> None:
         self.est.reset()
         self.t_last_frame = t
         self.fault_name = None
-        self.doubt = False
         self.doubted = []
 
     def _view(self, name: str) -> np.ndarray:
@@ -121,11 +124,15 @@ class SharedWires:
                             float(off[0]), float(off[1]), self._view("offset_ok")[0] > 0.5,
                             self._view("dir").tolist())
         self.doubted = [i for i, d in enumerate(self._view("doubt")) if d > 0.5]
-        self.doubt = bool(self.doubted)
         if frame != self._last_frame_id:
             self._last_frame_id = frame
             self.t_last_frame = t
             self.frames += 1
+
+    @property
+    def doubt(self) -> bool:
+        """The vision process doubts some seated wire is still in its groove."""
+        return bool(self.doubted)
 
     @property
     def dirs(self) -> list:

@@ -405,11 +405,7 @@ class WireDetector:
         fixture (its highlight is in no band), and a wire diving under it was read
         as ending there, sure (unseen cables 64002, 64013: a seated White read 80-100 px
         off its groove, re-seated until `reseat_limit`)."""
-        others = np.zeros_like(banded[i])
-        for j, b in enumerate(banded):
-            if j != i:
-                others |= b
-        return lying_wires(others, self.r_bin)
+        return lying_wires(_others_than(banded, i), self.r_bin)
 
     def _end_apart_from_sheath(self, i: int, mask: np.ndarray, norm: np.ndarray, start,
                                g, others, origin) -> WireTip:
@@ -544,13 +540,10 @@ class WireDetector:
         h_img, w_img = image.shape[:2]
         norm = self._normalised(self._binned(image, r0, c0, r1, c1))
         lab = cv2.cvtColor(norm, cv2.COLOR_BGR2Lab)
-        lo, hi = self._bounds[i]
+        banded = [cv2.inRange(lab, lo, hi) for lo, hi in self._bounds]
         gw = None if g is None else g - [c0 / 2, r0 / 2]
-        m = self._clean(cv2.inRange(lab, lo, hi), gw, scale=2)
-        others = np.zeros_like(m)    # the other wires: does this one run on under them?
-        for j, (lo_j, hi_j) in enumerate(self._bounds):
-            if j != i:
-                others |= cv2.inRange(lab, lo_j, hi_j)
+        m = self._clean(banded[i], gw, scale=2)
+        others = _others_than(banded, i)   # does this one run on under them?
         m = wire_evidence(m, self.r_bin, cv2.bitwise_and(others, cv2.bitwise_not(m)))
         others = lying_wires(others, self.r_bin)
         # the window's sides that are the image's own edges: a wire meets those where it
@@ -676,6 +669,15 @@ class WireDetector:
             conf *= COVERED_END_CONFIDENCE
         return WireTip(name, scale * (end.tx + ox) + off, scale * (end.ty + oy) + off, True,
                        conf, ux=end.ux, uy=end.uy, covered=covered)
+
+
+def _others_than(masks: list[np.ndarray], i: int) -> np.ndarray:
+    """The union of every mask but wire i's: the other wires, in their colours' bands."""
+    others = np.zeros_like(masks[i])
+    for j, m in enumerate(masks):
+        if j != i:
+            others |= m
+    return others
 
 
 def _runs_under(others: np.ndarray | None, m: np.ndarray, end, r: float) -> bool:
