@@ -230,6 +230,9 @@ class LoopConfig(_Strict):
     # at home, the longest wait for the vision's doubt about a seated wire to resolve
     # before the cable is called done (cellctl.runtime.verdict; 0: done at home at once)
     home_doubt_wait_s: Annotated[float, Field(ge=0, le=5)] = 0.6
+    # ... and no doubt counts only on frames exposed this long after home or later (the
+    # vision may run behind the loop; cellctl.runtime.verdict)
+    home_settle_s: Annotated[float, Field(ge=0, le=1)] = 0.0
 
 
 class ApiConfig(_Strict):

@@ -4,9 +4,11 @@ Each 1 ms: camera frames due by now reach the estimator → the estimator predic
 tips at now → TwoLevelController.step → torque and gripper to the world → one
 physics step. Events come from the world's ground truth (what physically
 happened: grasped, released, seated, lost_grip, escaped) plus the controller's
-`home` and any `fault`. The run ends when the gripper is home with every wire
-seated, or at `sim.max_time_s` with a `fault` event (timeout) — so no wire ever
-ends unseated without a fault.
+`home` and any `fault`. The run ends as the service ends a cable: when its verdict
+at home calls the cable done (cellctl.runtime.verdict), at a fault, or at
+`sim.max_time_s` with a `fault` event (timeout). Done with a wire out of its groove
+by the world's truth is the failure `done_with_wire_out` (with a `fault` event), so
+no wire ever ends unseated without a fault.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from cellctl.runtime.faults import Fault
 from cellctl.runtime.loop import ControlLoop
 from cellctl.runtime.recorder import FlightRecorder
 from cellctl.runtime.supervision import Supervisor
+from cellctl.runtime.verdict import HomeVerdict, doubted_wires, off_groove_px
 from cellctl.runtime.wires import FeedWires
 from cellctl.vision.estimator import TipEstimator
 from sim_backend.camera_feed import CameraFeed
@@ -67,16 +70,17 @@ def run(cfg: CellConfig, scenario: str, recipe_name: str | None = None, seed: in
     rng = np.random.default_rng([seed, 0xCA3E7A])
     cam = cfg.camera
     est = TipEstimator.from_config(cfg, len(recipe.wires))
-    measure = None
+    measure = doubts = None
     if vision == "pipeline":
-        measure = _pipeline_measure(cfg, recipe, sc.layout, world, ctrl, est, seed,
-                                    scenario)
+        measure, doubts = _pipeline_measure(cfg, recipe, sc.layout, world, ctrl, est, seed,
+                                            scenario)
     feed = CameraFeed(world, cam.fps, cam.latency_s, cfg.sim.camera_latency_jitter_s,
                       cfg.sim.camera_noise_px, rng, sc.camera_faults, measure)
     tr = Trace()
-    wires = FeedWires(feed, est, _tracer(tr, ctrl, world) if trace else None)
+    wires = FeedWires(feed, est, _tracer(tr, ctrl, world) if trace else None, doubts)
     loop = build_sim_loop(cfg, ctrl, cell, wires)
-    tally = _tick_cable(loop, ctrl, world, cfg.sim.max_time_s, realtime)
+    verdict = HomeVerdict(cfg.loop.home_doubt_wait_s, cfg.loop.home_settle_s)
+    tally = _tick_cable(loop, ctrl, world, verdict, cfg.sim.max_time_s, realtime)
     summary = {
         "scenario": scenario, "seed": seed, "recipe": recipe.name,
         **_outcome(world, recipe, tally),
@@ -114,9 +118,11 @@ class _Tally:
     placed: list = field(default_factory=list)   # per world release: placing (or letting go)
 
 
-def _tick_cable(loop: ControlLoop, ctrl: TwoLevelController, world, t_end: float,
-                realtime: bool) -> _Tally:
-    """Tick until home with every wire seated, a fault, or t_end (a `timeout`)."""
+def _tick_cable(loop: ControlLoop, ctrl: TwoLevelController, world, verdict: HomeVerdict,
+                t_end: float, realtime: bool) -> _Tally:
+    """Tick until the cable is done (the service's verdict at home), a fault, or t_end
+    (a `timeout`). Done with a wire out of its groove, by the simulator's truth, is the
+    failure `done_with_wire_out`: the service would have passed that cable on."""
     k = _Tally()
     wall0 = time.perf_counter()
     done = False
@@ -130,11 +136,9 @@ def _tick_cable(loop: ControlLoop, ctrl: TwoLevelController, world, t_end: float
             k.max_tau[j] = max(k.max_tau[j], abs(a))
         if decision is not None:
             kind = decision[0]
+            verdict.decided(k.t, kind is Decision.HOME)
             if kind is Decision.HOME:
                 k.ctrl_events.append((round(k.t, 4), "home", None))
-                if all(world.seated()):
-                    k.t_home = k.t
-                    done = True
             elif kind is Decision.FAULT:
                 k.ctrl_events.append((round(k.t, 4), "fault", None))
                 done = True
@@ -142,6 +146,12 @@ def _tick_cable(loop: ControlLoop, ctrl: TwoLevelController, world, t_end: float
         if new_fault is not None and k.fault is None:
             k.fault = new_fault.label
             done = True
+        if not done and verdict.judge(k.t, loop.wires, ctrl):
+            done = True
+            if all(world.seated()):
+                k.t_home = k.t
+            else:
+                k.fault = "done_with_wire_out"
         k.t = world.t
         if realtime:
             lag = k.t - (time.perf_counter() - wall0)
@@ -233,6 +243,7 @@ def _pipeline_measure(cfg: CellConfig, recipe, layout, world, ctrl, est, seed: i
     detector = sim_detector(cfg, recipe, renderer)
     steady = SteadySightings(len(recipe.wires), cfg.vision.min_confidence,
                              grooves_px=ctrl.grooves_px)
+    off_px = off_groove_px(cfg)
 
     def measure(t: float):
         frame = renderer.render(world, t)
@@ -245,7 +256,10 @@ def _pipeline_measure(cfg: CellConfig, recipe, layout, world, ctrl, est, seed: i
         strict = [s or k for s, k in zip(ctrl.seated, ctrl.wires_known, strict=True)]
         return steady.rows(tips, strict, ctrl.seated)
 
-    return measure
+    def doubts() -> list[int]:
+        return doubted_wires(ctrl.seated, ctrl.grooves_px, steady, est, off_px)
+
+    return measure, doubts
 
 
 def _main_hil(args) -> int:

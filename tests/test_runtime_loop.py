@@ -53,7 +53,9 @@ def test_one_loop_gives_the_same_events_as_before(cfg, name):
     cell's behaviour was changed on purpose — when the carried wire's offset came to
     start from its last sighting (same events, cycle times within 1.5 %), and for exp3
     when a seated wire seen out in the open came to count as escaped while the gripper
-    works by its groove (Red's escape seen sooner: every event 11-15 ms earlier)."""
+    works by its groove (Red's escape seen sooner: every event 11-15 ms earlier), and
+    when a cable in one process came to end on the service's verdict at home, once a
+    frame exposed after home is in (same events, cycle times 17-28 ms later)."""
     scenario, seed = (name, 0) if name.startswith("exp") else ("random", int(name[6:]))
     s = run(cfg, scenario, seed=seed).summary
     assert s["events"] == GOLDEN[name]["events"]

@@ -146,19 +146,17 @@ def test_cellctl_run_three_cables_with_rendered_vision(tmp_path):
     assert last["exit_code"] == 0
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "known open bug (README, Known limits of the vision): since the doubt left at home "
-    "calls the wire out, 1052 was rejected on 8 of 8 runs alone on session eleven's "
-    "machine, but done with Black out once in a fresh-clone run of the suite and on 1 of "
-    "4 runs beside two CPU hogs, at a home where the vision raised no doubt at all"))
 def test_a_cable_with_a_wire_out_is_not_done_while_the_vision_doubts_it(tmp_path):
     """Unseen cable 1052: Black, released short, lies on the dark fixture, seen there
     only unsure; eq. (8) went home before those sightings counted, and the service
     reported the cable done with Black out, on every run. It waits at home while the
     vision process doubts a seated wire, and a doubt that outlasts the wait calls the
     wire out (before, the cable was then done anyway: Black out on 2 of 4 runs on
-    session nine's machine, 3 of 3 on session eleven's). Black is taken for out and
-    handled again (here until `reseat_limit`: the detector reads its end 17 px off)."""
+    session nine's machine, 3 of 3 on session eleven's). Beside CPU hogs it was still
+    done with Black out (5 of 6 runs, session twelve): the verdict judged a frame taken
+    before home, and a called-out Black was grasped at its empty groove. No doubt now
+    counts only on frames exposed after home, and a called-out wire is grasped where it
+    is seen (0 of 8 runs done with Black out beside two hogs)."""
     p = cellctl("run", "--cables", "1", "--first-seed", "1052", "--data-dir", str(tmp_path))
     out, err = p.communicate(timeout=120)
     assert p.returncode in (0, 1), err              # 1: the cable was rejected

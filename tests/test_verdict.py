@@ -2,6 +2,7 @@
 publishes for it: a seated wire's unsure sightings counted off its groove, sure ones
 beyond the estimator's gate waiting for their confirmation."""
 
+import itertools
 import math
 
 from cellctl.runtime.verdict import HomeVerdict
@@ -74,3 +75,115 @@ def test_no_wait_configured_is_done_at_home_at_once():
     v.decided(1.0, home=True)
     assert v.done(1.0, doubt=True) and not v.overdue(5.0, doubt=True)
 
+
+
+def test_no_doubt_counts_only_on_frames_of_the_cell_at_home():
+    """Beside CPU hogs the service's vision ran behind the loop and 1052 was done with
+    Black out at a home where no doubt had been raised yet: the newest frame was taken
+    before home. No doubt on such a frame says nothing."""
+    v = HomeVerdict(max_wait_s=0.6)                  # loop.home_settle_s: 0
+    v.decided(2.0, home=True)
+    assert not v.done(2.0, doubt=False, t_exposed=1.983)
+    assert v.done(2.03, doubt=False, t_exposed=2.0)
+    v = HomeVerdict(max_wait_s=0.6, settle_s=0.05)
+    v.decided(2.0, home=True)
+    assert not v.done(2.06, doubt=False, t_exposed=2.033)
+    assert v.done(2.07, doubt=False, t_exposed=2.05)
+    assert not v.done(2.07, doubt=True, t_exposed=2.05)
+
+
+class _Wires:
+    """What the verdict reads of the vision (FeedWires / SharedWires)."""
+
+    def __init__(self, doubted: list[int], t_last_exposure: float):
+        self.doubted = doubted
+        self.t_last_exposure = t_last_exposure
+
+
+class _CallOuts:
+    """The controller's side of the verdict: the wires it was told are out."""
+
+    def __init__(self):
+        self.called: list[int] = []
+
+    def call_out(self, i: int) -> None:
+        self.called.append(i)
+
+
+def test_judge_calls_the_doubted_wires_out_when_overdue_and_is_done_on_fresh_frames():
+    v, ctrl = HomeVerdict(max_wait_s=0.6), _CallOuts()
+    v.decided(1.0, home=True)
+    assert not v.judge(1.3, _Wires([3], 1.28), ctrl) and ctrl.called == []
+    assert not v.judge(1.6, _Wires([1, 3], 1.58), ctrl)
+    assert ctrl.called == [1, 3] and v.since is None   # called out; wait for home again
+    v.decided(2.5, home=True)
+    assert not v.judge(2.5, _Wires([], 2.483), ctrl)   # the frame is of before home
+    assert v.judge(2.53, _Wires([], 2.5), ctrl)
+
+
+def test_the_loop_in_one_process_is_judged_as_the_service_is():
+    """`cellctl sim` and `bench cycle` end a cable on the service's verdict, not on the
+    simulator's truth: with no wait at home (the verdict before session eleven),
+    unseen cable 1052 goes home with Black lying out on the fixture, and that is the
+    failure `done_with_wire_out` — the service did pass it on then — where the loop in
+    one process used to run on and re-grasp it."""
+    from cellctl.config import load_config
+    from cellctl.simrun import run
+
+    cfg = load_config(None)
+    no_wait = cfg.model_copy(update={"loop": cfg.loop.model_copy(
+        update={"home_doubt_wait_s": 0.0})})
+    s = run(no_wait, "random", None, 1052, vision="pipeline").summary
+    assert not s["success"] and s["fault"] == "done_with_wire_out"
+    homes = [e["t"] for e in s["events"] if e["kind"] == "home"]
+    assert len(homes) == 1 and s["events"][-1]["kind"] == "fault"
+    assert [w["seated"] for w in s["seat_error"]] == [True, True, True, False]
+
+
+def test_a_wire_called_out_while_counted_off_its_groove_is_held_to_sure_sightings_no_more():
+    steady = SteadySightings(1, min_confidence=0.5, grooves_px=[(531.0, 719.0)])
+    off = WireTip("black", 630.0, 647.0, True, 0.45)
+    rows = steady.rows([off], [True], [True])            # seated: counted, held back
+    assert math.isnan(rows[0][0]) and steady.counting_off(0, 531.0, 719.0, off_px=16.0)
+    elsewhere = WireTip("black", 629.0, 629.0, True, 0.45)   # 18 px on: a new count
+    rows = steady.rows([elsewhere], [True], [False])     # called out at home
+    assert rows[0][:2] == [629.0, 629.0]                 # passed on as it is seen
+    rows = steady.rows([WireTip("black", 626.0, 650.0, True, 0.14)], [True], [False])
+    assert rows[0][:2] == [626.0, 650.0]
+    rows = steady.rows([off], [True], [True])            # seated again: held back again
+    assert math.isnan(rows[0][0])
+
+
+def test_a_wire_called_out_at_home_is_grasped_where_it_lies():
+    """With a wait at home too short for the count (0.05 s), unseen cable 1052's Black
+    is called out at every home while its estimate is still at its groove; before, the
+    arm went to its empty groove, closed on nothing and came home again (3.70 s, 4.59 s,
+    5.48 s); now each call-out is followed by a grasp of Black."""
+    from cellctl.config import load_config
+    from cellctl.simrun import run
+
+    cfg = load_config(None)
+    short = cfg.model_copy(update={"loop": cfg.loop.model_copy(
+        update={"home_doubt_wait_s": 0.05})})
+    ev = run(short, "random", None, 1052, vision="pipeline").summary["events"]
+    homes = [e["t"] for e in ev if e["kind"] == "home"]
+    grasps = [e["t"] for e in ev if e["kind"] == "grasped" and e["wire"] == "black"]
+    assert len(homes) >= 3
+    for a, b in itertools.pairwise(homes):
+        assert any(a < g < b for g in grasps), (a, b, grasps)
+
+
+def test_a_carried_wire_let_go_leaves_no_jump_pending():
+    """Unseen cable 67114: one misread of Green while it was carried started a jump of
+    its offset from the jaws; unconfirmed, it stayed pending after the release, a doubt
+    at home about a wire seated well, and Green was called out (1.4 s lost). A jump of
+    the offset means nothing once the wire is let go."""
+    est = TipEstimator(1, 1 / 60, gate_px=20.0)
+    est.record_gripper(0.0, 400.0, 300.0, 0.0, 0.0)
+    est.update(-0.02, [(406.0, 297.0)])
+    est.set_carrier(0)
+    est.record_gripper(1 / 60, 400.0, 300.0, 0.0, 0.0)
+    est.update(1 / 60, [(406.0, 351.0)])            # 54 px off the offset: held back
+    assert est.jump_pending(0)
+    est.set_carrier(None)                           # released into its groove
+    assert not est.jump_pending(0)

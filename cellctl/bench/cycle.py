@@ -30,6 +30,7 @@ def _one(args) -> dict:
     return {"seed": seed, "success": s["success"], "cycle_time_s": s["cycle_time_s"],
             "rt": s["sim_time_s"] / max(s["wall_time_s"], 1e-9), "fault": s["fault"],
             "silent_failure": unseated_without_fault,
+            "done_with_wire_out": s["fault"] == "done_with_wire_out",
             "seat_error_mm": [w["mm"] for w in s["seat_error"] if w["seated"]],
             "releases": s["releases"]}
 
@@ -65,6 +66,9 @@ def run(config_path: str, recipe: str = "usb4", seeds: int = 200, scenario: str 
         "seat_error_mm": _seat_stats([e for r in rows for e in r["seat_error_mm"]]),
         "release": _release_stats([e for r in rows for e in r["releases"]]),
         "silent_failures": sum(r["silent_failure"] for r in rows),
+        # called done by the service's verdict at home with a wire out of its groove
+        # (the simulator's truth): cables the service would have passed on
+        "done_with_wire_out": sum(r["done_with_wire_out"] for r in rows),
         "jobs": jobs, "cpus": os.cpu_count(),
     }
 
@@ -101,7 +105,8 @@ def render(res: dict) -> str:
     lines = [f"cycle bench: {res['scenario']}, {res['seeds']} seeds, recipe {res['recipe']}, "
              f"{res['vision']} vision{scenes}",
              f"  success            {100 * res['success_rate']:.2f} %  "
-             f"({len(res['failures'])} failed, {res['silent_failures']} without a fault event)",
+             f"({len(res['failures'])} failed, {res['silent_failures']} without a fault event, "
+             f"{res['done_with_wire_out']} done with a wire out)",
              f"  cycle time         median {c['median']:.2f} s   p95 {c['p95']:.2f} s   "
              f"max {c['max']:.2f} s",
              f"  cables per hour    {res['cables_per_hour']:.0f} (at the median)",

@@ -97,7 +97,7 @@ class ControlProcess:
         self.origin = time.monotonic()      # t = 0 of the devices' clock (not simulated)
         self.cmds = CommandReader(ch.cmd_control)
         self.book = CableBook()
-        self.verdict = HomeVerdict(cfg.loop.home_doubt_wait_s)
+        self.verdict = HomeVerdict(cfg.loop.home_doubt_wait_s, cfg.loop.home_settle_s)
         self.t = 0.0
         self.frame_period = 1.0 / cfg.camera.fps
         self.next_frame_t = 0.0
@@ -260,15 +260,11 @@ class ControlProcess:
             self._finish("rejected", f)
 
     def _judge_at_home(self) -> None:
-        """At home: the cable done once the vision doubts no seated wire; a doubt that
-        outlasts the wait calls the doubted wires out (cellctl.runtime.verdict)."""
-        doubt = self.wires.doubt
-        if self.verdict.done(self.t, doubt):
+        """At home: the cable done once the vision, on frames of the cell at home, doubts
+        no seated wire; a doubt that outlasts the wait calls the doubted wires out
+        (cellctl.runtime.verdict)."""
+        if self.verdict.judge(self.t, self.wires, self.ctrl):
             self._finish("done", None)
-        elif self.verdict.overdue(self.t, doubt):
-            for i in self.wires.doubted:
-                self.ctrl.call_out(i)
-            self.verdict.reset()
 
     def _take_fault(self) -> None:
         """A fault raised by a tick or a command: published with its recorder, and

@@ -15,14 +15,26 @@ and 1052 was still reported done with Black out whenever its escape came later t
 wait (3 of 3 runs on session eleven's machine). An escape in the meantime (any decision
 but home) takes the cable up again; without doubt it costs nothing. `max_wait_s` 0: done
 at home at once, doubt or not (the behaviour before any of this).
+
+"No doubt" is only worth something about frames of the cell at home. Beside CPU hogs
+the vision process ran behind the loop, and 1052 was still reported done with Black
+out, at a home where no doubt had been raised yet: the newest frame then was taken
+while the arm still hid the wire. So the absence of doubt counts only once the vision
+has delivered frames exposed from `settle_s` (`loop.home_settle_s`) after eq. (8) went
+home on; the cell in one process (`cellctl sim`, `bench cycle`) is judged the same way,
+rather than by the simulator's truth.
 """
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
+
 
 class HomeVerdict:
-    def __init__(self, max_wait_s: float):
+    def __init__(self, max_wait_s: float, settle_s: float = 0.0):
         self.max_wait_s = max_wait_s
+        self.settle_s = settle_s
         self.since: float | None = None     # when eq. (8) last went home
 
     def reset(self) -> None:
@@ -32,11 +44,15 @@ class HomeVerdict:
         """A decision of the sequencer: home starts the wait, any other ends it."""
         self.since = t if home else None
 
-    def done(self, t: float, doubt: bool) -> bool:
-        """At home, with no doubt left (any doubt, with no wait configured)."""
+    def done(self, t: float, doubt: bool, t_exposed: float = math.inf) -> bool:
+        """At home, with no doubt left on frames exposed `settle_s` after home or later
+        (`t_exposed`: the newest delivered frame's exposure); with no wait configured,
+        at once, doubt or not."""
         if self.since is None:
             return False
-        return not doubt or self.max_wait_s <= 0.0
+        if self.max_wait_s <= 0.0:
+            return True
+        return not doubt and t_exposed >= self.since + self.settle_s
 
     def overdue(self, t: float, doubt: bool) -> bool:
         """At home, with a doubt not resolved within max_wait_s: the doubted wires are
@@ -45,3 +61,38 @@ class HomeVerdict:
         if self.since is None or not doubt or self.max_wait_s <= 0.0:
             return False
         return t - self.since >= self.max_wait_s
+
+    def judge(self, t: float, wires, ctrl) -> bool:
+        """One tick's verdict at home: True when the cable is done; a doubt overdue
+        calls the doubted wires out of their grooves on `ctrl`. `wires` gives
+        `doubted` and `t_last_exposure` (cellctl.runtime.wires)."""
+        doubted = wires.doubted
+        if self.done(t, bool(doubted), wires.t_last_exposure):
+            return True
+        if self.overdue(t, bool(doubted)):
+            for i in doubted:
+                ctrl.call_out(i)
+            self.reset()
+        return False
+
+
+def off_groove_px(cfg) -> float:
+    """How far from its groove a seated wire's sightings are off it: as far as the seat
+    check after release counts (`grip.seat_check_px`; its 0: eq. (7)'s region alone)."""
+    return cfg.controller.grip.seat_check_px or cfg.controller.delta_II_px
+
+
+def doubted_wires(seated: Sequence[bool], grooves_px, steady, est,
+                  off_px: float) -> list[int]:
+    """The seated wires that may be out of their grooves while the estimate does not
+    say so yet: unsure sightings being counted more than `off_px` off the groove
+    (`steady`: cellctl.vision.pipeline.SteadySightings), or sure ones beyond the
+    estimator's gate waiting for their confirmation."""
+    out = []
+    for i, s in enumerate(seated):
+        if not s:
+            continue
+        gx, gy = grooves_px[i]
+        if steady.counting_off(i, float(gx), float(gy), off_px) or est.jump_pending(i):
+            out.append(i)
+    return out

@@ -24,6 +24,7 @@ import numpy as np
 from cellctl.config import CellConfig, load_config
 from cellctl.runtime.channels import Channels, Command, CommandReader
 from cellctl.runtime.rt import keep_off_cpu, loop_cpu
+from cellctl.runtime.verdict import doubted_wires, off_groove_px
 from cellctl.vision.estimator import TipEstimator
 
 
@@ -44,9 +45,7 @@ class VisionProcess:
         self.ch = ch
         self.recipe = cfg.load_recipe(recipe_name)
         self.grooves_px = np.array([w.groove_px for w in self.recipe.wires], float)
-        # a seated wire's sightings this far off its groove are off it, as the seat check
-        # counts (its 0: eq. (7)'s region alone)
-        self.off_groove_px = cfg.controller.grip.seat_check_px or cfg.controller.delta_II_px
+        self.off_groove_px = off_groove_px(cfg)
         self.scenario = scenario
         self.n = len(self.recipe.wires)
         self.ppw = cfg.sim.wire.segments + 1
@@ -189,18 +188,12 @@ class VisionProcess:
 
     def _doubts(self) -> list[float]:
         """Per wire, 1 where a seated wire may be out of its groove and the estimate does
-        not say so yet: unsure sightings being counted off its groove, or sure ones
-        beyond the gate waiting for their confirmation. The control process does not end
-        a cable at home while any is set (cellctl.runtime.verdict)."""
-        seated = self._wv("seated")
-        off_px = self.off_groove_px
-        out = []
-        for i in range(self.n):
-            gx, gy = self.grooves_px[i]
-            doubt = seated[i] > 0.5 and (self.steady.counting_off(i, gx, gy, off_px)
-                                         or self.est.jump_pending(i))
-            out.append(1.0 if doubt else 0.0)
-        return out
+        not say so yet (cellctl.runtime.verdict.doubted_wires). The control process does
+        not end a cable at home while any is set."""
+        seated = [s > 0.5 for s in self._wv("seated")]
+        doubted = doubted_wires(seated, self.grooves_px, self.steady, self.est,
+                                self.off_groove_px)
+        return [1.0 if i in doubted else 0.0 for i in range(self.n)]
 
     # ---- the loop -----------------------------------------------------------------
     # ---- a camera of the devices (HIL, a real cell) ---------------------------------

@@ -8,7 +8,9 @@ its own tick time.
 
 Both give `at(t, carried)` → (positions, velocities) at t, `dirs` (each wire's
 direction at its tip, as last measured), `record_gripper` for the carried-wire
-mode, and `t_last_frame` for the supervisor.
+mode, `t_last_frame` for the supervisor, and for the verdict at home
+(cellctl.runtime.verdict) `doubted` (the seated wires the vision doubts are still in
+their grooves) and `t_last_exposure` (the newest delivered frame's exposure time).
 """
 
 from __future__ import annotations
@@ -23,17 +25,23 @@ from cellctl.vision.estimator import TipEstimator
 
 class FeedWires:
     def __init__(self, feed, estimator: TipEstimator,
-                 on_frame: Callable[[float, object], None] | None = None):
+                 on_frame: Callable[[float, object], None] | None = None,
+                 doubts: Callable[[], list[int]] | None = None):
         self.feed = feed
         self.est = estimator
         self.on_frame = on_frame     # (t_capture, truth) per delivered frame
+        self.doubts = doubts         # the doubted wires after each frame (None: none)
         self.t_last_frame = 0.0
+        self.t_last_exposure = -math.inf
         self.frames = 0
+        self.doubted: list[int] = []
         self.fault_name: str | None = None   # never set: a feed in process has no link
 
     def reset(self, t: float) -> None:
         self.est.reset()
         self.t_last_frame = t
+        self.t_last_exposure = -math.inf
+        self.doubted = []
 
     def at(self, t: float, carried: int | None):
         est = self.est
@@ -41,7 +49,10 @@ class FeedWires:
             est.update(t_cap, tips[:, :2].tolist(), tips[:, 2:4].tolist(),
                        (tips[:, 4] > 0.5).tolist())
             self.t_last_frame = t
+            self.t_last_exposure = t_cap
             self.frames += 1
+            if self.doubts is not None:
+                self.doubted = self.doubts()
             if self.on_frame is not None:
                 self.on_frame(t_cap, truth)
         est.set_carrier(carried)
@@ -82,6 +93,7 @@ class SharedWires:
         self._o = {k: lay.slots[k] for k in lay.slots}
         self._version = -1
         self.t_last_frame = 0.0
+        self.t_last_exposure = -math.inf
         self.frames = 0
         self.fault_name: str | None = None
         self.cable_id = -1.0
@@ -93,6 +105,7 @@ class SharedWires:
     def reset(self, t: float) -> None:
         self.est.reset()
         self.t_last_frame = t
+        self.t_last_exposure = -math.inf
         self.fault_name = None
         self.doubted = []
 
@@ -124,6 +137,7 @@ class SharedWires:
                             float(off[0]), float(off[1]), self._view("offset_ok")[0] > 0.5,
                             self._view("dir").tolist())
         self.doubted = [i for i, d in enumerate(self._view("doubt")) if d > 0.5]
+        self.t_last_exposure = float(self._view("t_capture")[0])
         if frame != self._last_frame_id:
             self._last_frame_id = frame
             self.t_last_frame = t

@@ -94,6 +94,11 @@ class TipEstimator:
         offset starts from its last sighting against where the gripper was at t — at
         rest on it, just taken up (not where it is by the time a late frame says so)."""
         if wire != self.carrier:
+            if self.carrier is not None:
+                # its held-back jump was of its offset from the jaws, which means nothing
+                # once it is let go: left pending, it was a doubt at home about a wire
+                # seated well, and the wire was called out (unseen cable 67114: 1.4 s)
+                self._jump[self.carrier] = None
             self.carrier = wire
             self._offset_ok = False
             self._jaws_disagree = 0

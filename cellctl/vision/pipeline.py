@@ -806,11 +806,32 @@ class SteadySightings:
         self.radius2 = radius_px * radius_px
         self._at: list[tuple[float, float] | None] = [None] * n_wires
         self._count = [0] * n_wires
+        self._seated = [False] * n_wires   # as `rows` was last told
+        self._called_out = [False] * n_wires
 
     def forget(self) -> None:
         """A new cable."""
         self._at = [None] * len(self._at)
         self._count = [0] * len(self._count)
+        self._seated = [False] * len(self._seated)
+        self._called_out = [False] * len(self._called_out)
+
+    def _follow_call_outs(self, seated) -> None:
+        """A wire the controller stops taking for seated while its sightings are being
+        counted off its groove is held to sure sightings no more, until it is seated
+        again or taken up in the jaws. At home the service calls out a wire whose doubt
+        outlasted the wait (cellctl.runtime.verdict); still held to sure sightings, its
+        count began again at every sighting 8 px from the last, and the estimate stayed
+        at the groove:
+        beside CPU hogs, unseen cable 1052's Black was grasped at its empty groove,
+        released 41 ms later and the cable done with Black lying out."""
+        now = [False] * len(self._seated) if seated is None else [bool(s) for s in seated]
+        for i, (was, is_now) in enumerate(zip(self._seated, now, strict=True)):
+            if is_now:
+                self._called_out[i] = False
+            elif was and self._count[i] > 0:
+                self._called_out[i] = True
+        self._seated = now
 
     def counting_off(self, i: int, x: float, y: float, off_px: float) -> bool:
         """Whether wire i's unsure sightings are being counted at a place farther than
@@ -830,10 +851,12 @@ class SteadySightings:
     def rows(self, tips: list[WireTip], strict, seated=None) -> list[list[float]]:
         """`strict`: the wires held to sure sightings; `seated`: those the controller
         takes for seated (None: none, or no grooves given)."""
-        held_to_sure = list(strict)
+        self._follow_call_outs(seated)
+        held_to_sure = [s and not c for s, c in zip(strict, self._called_out, strict=True)]
         for i, t in enumerate(tips):
             if not t.visible or t.at_gripper:
                 self._at[i], self._count[i] = None, 0
+                self._called_out[i] &= not t.at_gripper   # taken up: carried now
                 continue
             at = self._at[i]
             away = at is None or (t.x - at[0]) ** 2 + (t.y - at[1]) ** 2 > self.radius2
