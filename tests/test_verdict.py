@@ -140,17 +140,28 @@ def test_the_loop_in_one_process_is_judged_as_the_service_is():
     assert [w["seated"] for w in s["seat_error"]] == [True, True, True, False]
 
 
-def test_a_wire_called_out_while_counted_off_its_groove_is_held_to_sure_sightings_no_more():
+def test_a_wire_called_out_is_held_to_sure_sightings_no_more_until_seated_again():
     steady = SteadySightings(1, min_confidence=0.5, grooves_px=[(531.0, 719.0)])
     off = WireTip("black", 630.0, 647.0, True, 0.45)
-    rows = steady.rows([off], [True], [True])            # seated: counted, held back
+    rows = steady.rows([off], [True], [True], [0])      # seated: counted, held back
     assert math.isnan(rows[0][0]) and steady.counting_off(0, 531.0, 719.0, off_px=16.0)
     elsewhere = WireTip("black", 629.0, 629.0, True, 0.45)   # 18 px on: a new count
-    rows = steady.rows([elsewhere], [True], [False])     # called out at home
+    rows = steady.rows([elsewhere], [True], [False], [1])     # called out at home
     assert rows[0][:2] == [629.0, 629.0]                 # passed on as it is seen
-    rows = steady.rows([WireTip("black", 626.0, 650.0, True, 0.14)], [True], [False])
+    rows = steady.rows([WireTip("black", 626.0, 650.0, True, 0.14)], [True], [False], [1])
     assert rows[0][:2] == [626.0, 650.0]
-    rows = steady.rows([off], [True], [True])            # seated again: held back again
+    rows = steady.rows([off], [True], [True], [1])       # seated again: held back again
+    assert math.isnan(rows[0][0])
+
+
+def test_a_wire_whose_escape_was_seen_stays_held_to_sure_sightings():
+    """Unseen cable 67432: Red, taken for seated, was seen out and taken for escaped
+    (no call-out); letting its unsure sightings through then moved its estimate onto a
+    misread 200 px away, three frames in a row, and Red was lost for good (timeout)."""
+    steady = SteadySightings(1, min_confidence=0.5, grooves_px=[(531.0, 719.0)])
+    off = WireTip("red", 630.0, 647.0, True, 0.45)
+    steady.rows([off], [True], [True], [0])
+    rows = steady.rows([WireTip("red", 403.0, 594.0, True, 0.3)], [True], [False], [0])
     assert math.isnan(rows[0][0])
 
 

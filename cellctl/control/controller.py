@@ -179,6 +179,12 @@ class TwoLevelController:
         self.seq.call_out(i)
 
     @property
+    def calls_out(self) -> list[int]:
+        """Per wire, how often it was called out of its groove (call_out) since reset():
+        the vision follows a call-out (cellctl.vision.pipeline.SteadySightings)."""
+        return list(self.seq.calls_out)
+
+    @property
     def wires_known(self) -> list[bool]:
         """Per wire: seen at least once since reset() (its last position holds)."""
         return list(self._known)

@@ -60,6 +60,7 @@ class GripSequencer:
         self.seats = [0] * self.n   # times each wire was released at its groove
         self.fault: str | None = None
         self._called_out: list[int] = []   # call_out(): escapes for the next steps
+        self.calls_out = [0] * self.n      # per wire, the call-outs taken so far
         self.switches = 0  # counts gate changes: x_o may step there (no derivative across)
         for i in range(self.n):
             self.grip_ok[i] = False
@@ -151,6 +152,7 @@ class GripSequencer:
             j = self._called_out.pop(0)
             if self.seated[j]:
                 self._mark_escaped(j, off_groove=True)
+                self.calls_out[j] += 1
                 return j
         return None
 

@@ -806,32 +806,36 @@ class SteadySightings:
         self.radius2 = radius_px * radius_px
         self._at: list[tuple[float, float] | None] = [None] * n_wires
         self._count = [0] * n_wires
-        self._seated = [False] * n_wires   # as `rows` was last told
+        self._calls_out = [0] * n_wires     # the controller's, as `rows` was last told
         self._called_out = [False] * n_wires
 
     def forget(self) -> None:
         """A new cable."""
         self._at = [None] * len(self._at)
         self._count = [0] * len(self._count)
-        self._seated = [False] * len(self._seated)
+        self._calls_out = [0] * len(self._calls_out)
         self._called_out = [False] * len(self._called_out)
 
-    def _follow_call_outs(self, seated) -> None:
-        """A wire the controller stops taking for seated while its sightings are being
-        counted off its groove is held to sure sightings no more, until it is seated
-        again or taken up in the jaws. At home the service calls out a wire whose doubt
-        outlasted the wait (cellctl.runtime.verdict); still held to sure sightings, its
-        count began again at every sighting 8 px from the last, and the estimate stayed
-        at the groove:
+    def _follow_call_outs(self, seated, calls_out) -> None:
+        """A wire the controller called out of its groove (`calls_out`, its count per
+        wire) is held to sure sightings no more, until it is seated again or taken up
+        in the jaws. At home the service calls out a wire whose doubt outlasted the wait
+        (cellctl.runtime.verdict); still held to sure sightings, its count began again
+        at every sighting 8 px from the last, and the estimate stayed at the groove:
         beside CPU hogs, unseen cable 1052's Black was grasped at its empty groove,
-        released 41 ms later and the cable done with Black lying out."""
-        now = [False] * len(self._seated) if seated is None else [bool(s) for s in seated]
-        for i, (was, is_now) in enumerate(zip(self._seated, now, strict=True)):
-            if is_now:
-                self._called_out[i] = False
-            elif was and self._count[i] > 0:
+        released 41 ms later and the cable done with Black lying out. Only a call-out:
+        a wire whose escape was seen is where its estimate went, and holding it to sure
+        sightings keeps misreads away from it (unseen cable 67432, lost when that was
+        let go at every unseating)."""
+        if calls_out is None:
+            return
+        for i, c in enumerate(calls_out):
+            c = int(c)
+            if c > self._calls_out[i]:
                 self._called_out[i] = True
-        self._seated = now
+            self._calls_out[i] = c
+            if seated is not None and seated[i]:
+                self._called_out[i] = False
 
     def counting_off(self, i: int, x: float, y: float, off_px: float) -> bool:
         """Whether wire i's unsure sightings are being counted at a place farther than
@@ -848,10 +852,12 @@ class SteadySightings:
         far = (t.x - gx) ** 2 + (t.y - gy) ** 2 > self.far2
         return self.far_floor if far else self.floor
 
-    def rows(self, tips: list[WireTip], strict, seated=None) -> list[list[float]]:
+    def rows(self, tips: list[WireTip], strict, seated=None,
+             calls_out=None) -> list[list[float]]:
         """`strict`: the wires held to sure sightings; `seated`: those the controller
-        takes for seated (None: none, or no grooves given)."""
-        self._follow_call_outs(seated)
+        takes for seated (None: none, or no grooves given); `calls_out`: per wire, how
+        often the controller called it out of its groove (None: not told)."""
+        self._follow_call_outs(seated, calls_out)
         held_to_sure = [s and not c for s, c in zip(strict, self._called_out, strict=True)]
         for i, t in enumerate(tips):
             if not t.visible or t.at_gripper:
