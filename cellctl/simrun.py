@@ -254,7 +254,7 @@ def _pipeline_measure(cfg: CellConfig, recipe, layout, world, ctrl, est, seed: i
                                held=held)
         # unsure sightings only for a wire never yet seen well
         strict = [s or k for s, k in zip(ctrl.seated, ctrl.wires_known, strict=True)]
-        return steady.rows(tips, strict, ctrl.seated, ctrl.calls_out)
+        return steady.rows(tips, strict, ctrl.seated, ctrl.lost_track)
 
     def doubts() -> list[int]:
         return doubted_wires(ctrl.seated, ctrl.grooves_px, steady, est, off_px)

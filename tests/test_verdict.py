@@ -140,17 +140,17 @@ def test_the_loop_in_one_process_is_judged_as_the_service_is():
     assert [w["seated"] for w in s["seat_error"]] == [True, True, True, False]
 
 
-def test_a_wire_called_out_is_held_to_sure_sightings_no_more_until_seated_again():
+def test_a_wire_the_controller_lost_track_of_is_held_to_sure_sightings_no_more():
     steady = SteadySightings(1, min_confidence=0.5, grooves_px=[(531.0, 719.0)])
     off = WireTip("black", 630.0, 647.0, True, 0.45)
-    rows = steady.rows([off], [True], [True], [0])      # seated: counted, held back
+    rows = steady.rows([off], [True], [True], [False])   # seated: counted, held back
     assert math.isnan(rows[0][0]) and steady.counting_off(0, 531.0, 719.0, off_px=16.0)
     elsewhere = WireTip("black", 629.0, 629.0, True, 0.45)   # 18 px on: a new count
-    rows = steady.rows([elsewhere], [True], [False], [1])     # called out at home
+    rows = steady.rows([elsewhere], [True], [False], [True])  # called out at home
     assert rows[0][:2] == [629.0, 629.0]                 # passed on as it is seen
-    rows = steady.rows([WireTip("black", 626.0, 650.0, True, 0.14)], [True], [False], [1])
+    rows = steady.rows([WireTip("black", 626.0, 650.0, True, 0.14)], [True], [False], [True])
     assert rows[0][:2] == [626.0, 650.0]
-    rows = steady.rows([off], [True], [True], [1])       # seated again: held back again
+    rows = steady.rows([off], [True], [True], [False])   # seated again: held back again
     assert math.isnan(rows[0][0])
 
 
@@ -160,9 +160,24 @@ def test_a_wire_whose_escape_was_seen_stays_held_to_sure_sightings():
     misread 200 px away, three frames in a row, and Red was lost for good (timeout)."""
     steady = SteadySightings(1, min_confidence=0.5, grooves_px=[(531.0, 719.0)])
     off = WireTip("red", 630.0, 647.0, True, 0.45)
-    steady.rows([off], [True], [True], [0])
-    rows = steady.rows([WireTip("red", 403.0, 594.0, True, 0.3)], [True], [False], [0])
+    steady.rows([off], [True], [True], [False])
+    rows = steady.rows([WireTip("red", 403.0, 594.0, True, 0.3)], [True], [False], [False])
     assert math.isnan(rows[0][0])
+
+
+def test_a_wire_let_go_to_realign_another_is_followed_where_it_is_seen():
+    """Unseen cable 67403: Black, carried, was let go when Red escaped; it sprang back
+    200 px and was seen there only unsure (0.14-0.29), while its estimate stayed where
+    the jaws let it go, inside its groove region: eq. (8) went home and the cable was
+    done with Black out (a timeout in one process before the verdict came to it)."""
+    from cellctl.config import load_config
+    from cellctl.simrun import run
+
+    s = run(load_config(None), "random", None, 67403, vision="pipeline").summary
+    assert s["success"], s["fault"]
+    black = [e for e in s["events"] if e["wire"] == "black"]
+    assert [e["kind"] for e in black][:2] == ["grasped", "released"]
+    assert black[-1]["kind"] == "seated"
 
 
 def test_a_wire_called_out_at_home_is_grasped_where_it_lies():
@@ -197,4 +212,21 @@ def test_a_carried_wire_let_go_leaves_no_jump_pending():
     est.update(1 / 60, [(406.0, 351.0)])            # 54 px off the offset: held back
     assert est.jump_pending(0)
     est.set_carrier(None)                           # released into its groove
+    assert not est.jump_pending(0)
+
+
+def test_a_jump_no_sighting_agrees_with_is_no_doubt_for_long():
+    """Unseen cable 67708: one sure misread of seated Red, 100 px off its groove, 0.7 s
+    before home, was still a jump waiting for its confirmation at home: a doubt, so Red
+    was called out and grasped on its body. A jump lapses as a doubt after 15 frames
+    without an agreeing sighting."""
+    est = TipEstimator(1, 1 / 60, gate_px=20.0, confirm_frames=3)
+    for k in range(3):
+        est.update(k / 60, [(531.0, 535.0)])
+    est.update(3 / 60, [(517.0, 632.0)])             # one misread beyond the gate
+    assert est.jump_pending(0)
+    for k in range(4, 4 + 15):
+        est.update(k / 60, [(math.nan, math.nan)])   # nothing seen of it
+    assert est.jump_pending(0)
+    est.update(19 / 60, [(math.nan, math.nan)])
     assert not est.jump_pending(0)

@@ -179,10 +179,12 @@ class TwoLevelController:
         self.seq.call_out(i)
 
     @property
-    def calls_out(self) -> list[int]:
-        """Per wire, how often it was called out of its groove (call_out) since reset():
-        the vision follows a call-out (cellctl.vision.pipeline.SteadySightings)."""
-        return list(self.seq.calls_out)
+    def lost_track(self) -> list[bool]:
+        """Per wire: left where only the vision can say where it lies — called out of its
+        groove (call_out), or let go on its way there to realign another — until it is
+        grasped or seated again. The vision then follows its sightings, sure or not
+        (cellctl.vision.pipeline.SteadySightings)."""
+        return list(self.seq.lost_track)
 
     @property
     def wires_known(self) -> list[bool]:

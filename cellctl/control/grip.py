@@ -60,7 +60,9 @@ class GripSequencer:
         self.seats = [0] * self.n   # times each wire was released at its groove
         self.fault: str | None = None
         self._called_out: list[int] = []   # call_out(): escapes for the next steps
-        self.calls_out = [0] * self.n      # per wire, the call-outs taken so far
+        # per wire: left where nothing but the vision can say where it lies — called out
+        # of its groove, or let go on its way there — until grasped or seated again
+        self.lost_track = [False] * self.n
         self.switches = 0  # counts gate changes: x_o may step there (no derivative across)
         for i in range(self.n):
             self.grip_ok[i] = False
@@ -152,7 +154,7 @@ class GripSequencer:
             j = self._called_out.pop(0)
             if self.seated[j]:
                 self._mark_escaped(j, off_groove=True)
-                self.calls_out[j] += 1
+                self.lost_track[j] = True
                 return j
         return None
 
@@ -208,6 +210,7 @@ class GripSequencer:
         if t - self.t_mark >= cfg.close_time_s and gripper_closed:
             self.grip_ok[i] = True
             self.hold[i] = True
+            self.lost_track[i] = False
             self.switches += 1
             self.phase = Phase.MANIPULATE
             self.lost_since = None
@@ -224,6 +227,9 @@ class GripSequencer:
         """MANIPULATE: the held wire is carried to its groove; lost, outranked or there."""
         cfg, i = self.cfg, self.held
         if self._outranked(t, target):
+            # where it falls is not where its offset from the jaws put it: it may spring
+            # back far (unseen cable 67403: 200 px, and seen there only unsure)
+            self.lost_track[i] = True
             self._let_go(t, Phase.RECOVER)
             return event or (Decision.REALIGN, i)
         wx, wy = wires[i]
@@ -261,6 +267,7 @@ class GripSequencer:
             # grasp is decided next step, by eq. (8) without it.
             self.seated[i] = True
             self.off_groove[i] = False
+            self.lost_track[i] = False
             self.seats[i] += 1
             if self.seats[i] > cfg.max_regrasps + 1:
                 # Released at its groove again and again, yet it never stays (groove

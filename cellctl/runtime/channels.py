@@ -76,7 +76,7 @@ def world_layout(n_wires: int, points_per_wire: int) -> Layout:
         ("gripper_closed", 1), ("held", 1), ("carrier", 1), ("carried_since", 1),
         ("gripper_px", 2),
         ("gripper_vel", 2), ("seated", n_wires), ("known", n_wires),
-        ("calls_out", n_wires),
+        ("lost_track", n_wires),
         ("tips_px", 2 * n_wires), ("tip_dirs", 2 * n_wires),
         ("points_m", 2 * n_wires * points_per_wire),
         ("ring_head", 1), ("ring", 3 * RING),

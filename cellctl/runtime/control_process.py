@@ -353,7 +353,7 @@ class ControlProcess:
                     -1.0 if carried is None else float(carried), self._carried_since,
                     x[0], x[1], xd[0], xd[1],
                     *[float(v) for v in ctrl.seated], *[float(v) for v in ctrl.wires_known],
-                    *[float(c) for c in ctrl.calls_out]]
+                    *[float(c) for c in ctrl.lost_track]]
             blk.data[:len(vals)] = vals
         blk.end()
 
@@ -375,7 +375,7 @@ class ControlProcess:
                 *w.tool_px().tolist(), 1.0 if w.gripper_closed else 0.0,
                 -1.0 if held is None else float(held), -1.0 if carried is None else float(carried),
                 self._carried_since, *out.x_px, *out.xd_px_s, *[float(s) for s in ctrl.seated],
-                *[float(k) for k in ctrl.wires_known], *[float(c) for c in ctrl.calls_out],
+                *[float(k) for k in ctrl.wires_known], *[float(c) for c in ctrl.lost_track],
                 *w.tips_px().ravel().tolist(),
                 *w.tip_dirs_px().ravel().tolist()]
         blk = self.ch.world

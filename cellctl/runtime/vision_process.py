@@ -135,7 +135,7 @@ class VisionProcess:
             seated = self._wv("seated") > 0.5
             known = self._wv("known") > 0.5
             strict = [bool(s or k) for s, k in zip(seated, known, strict=True)]
-            tips = np.array(self.steady.rows(tips, strict, seated, self._wv("calls_out")),
+            tips = np.array(self.steady.rows(tips, strict, seated, self._wv("lost_track")),
                             float)
         else:
             truth = self._wv("tips_px").reshape(self.n, 2)
@@ -243,7 +243,7 @@ class VisionProcess:
         self._conf = [t.confidence if t.visible else 0.0 for t in tips]
         seated = self._wv("seated") > 0.5
         strict = [bool(s or k) for s, k in zip(seated, self._wv("known") > 0.5, strict=True)]
-        rows = self.steady.rows(tips, strict, seated, self._wv("calls_out"))
+        rows = self.steady.rows(tips, strict, seated, self._wv("lost_track"))
         gv = self._wv("gripper_vel")
         self.est.record_gripper(t_cap, gx, gy, float(gv[0]), float(gv[1]))
         carrier = int(self._wv("carrier")[0])

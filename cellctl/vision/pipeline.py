@@ -806,36 +806,11 @@ class SteadySightings:
         self.radius2 = radius_px * radius_px
         self._at: list[tuple[float, float] | None] = [None] * n_wires
         self._count = [0] * n_wires
-        self._calls_out = [0] * n_wires     # the controller's, as `rows` was last told
-        self._called_out = [False] * n_wires
 
     def forget(self) -> None:
         """A new cable."""
         self._at = [None] * len(self._at)
         self._count = [0] * len(self._count)
-        self._calls_out = [0] * len(self._calls_out)
-        self._called_out = [False] * len(self._called_out)
-
-    def _follow_call_outs(self, seated, calls_out) -> None:
-        """A wire the controller called out of its groove (`calls_out`, its count per
-        wire) is held to sure sightings no more, until it is seated again or taken up
-        in the jaws. At home the service calls out a wire whose doubt outlasted the wait
-        (cellctl.runtime.verdict); still held to sure sightings, its count began again
-        at every sighting 8 px from the last, and the estimate stayed at the groove:
-        beside CPU hogs, unseen cable 1052's Black was grasped at its empty groove,
-        released 41 ms later and the cable done with Black lying out. Only a call-out:
-        a wire whose escape was seen is where its estimate went, and holding it to sure
-        sightings keeps misreads away from it (unseen cable 67432, lost when that was
-        let go at every unseating)."""
-        if calls_out is None:
-            return
-        for i, c in enumerate(calls_out):
-            c = int(c)
-            if c > self._calls_out[i]:
-                self._called_out[i] = True
-            self._calls_out[i] = c
-            if seated is not None and seated[i]:
-                self._called_out[i] = False
 
     def counting_off(self, i: int, x: float, y: float, off_px: float) -> bool:
         """Whether wire i's unsure sightings are being counted at a place farther than
@@ -853,16 +828,27 @@ class SteadySightings:
         return self.far_floor if far else self.floor
 
     def rows(self, tips: list[WireTip], strict, seated=None,
-             calls_out=None) -> list[list[float]]:
+             lost_track=None) -> list[list[float]]:
         """`strict`: the wires held to sure sightings; `seated`: those the controller
-        takes for seated (None: none, or no grooves given); `calls_out`: per wire, how
-        often the controller called it out of its groove (None: not told)."""
-        self._follow_call_outs(seated, calls_out)
-        held_to_sure = [s and not c for s, c in zip(strict, self._called_out, strict=True)]
+        takes for seated (None: none, or no grooves given); `lost_track`: the wires the
+        controller lost track of (cellctl.control.TwoLevelController.lost_track), held
+        to sure sightings no more (None: none).
+
+        At home the service calls out a wire whose doubt outlasted the wait
+        (cellctl.runtime.verdict); still held to sure sightings, its count began again
+        at every sighting 8 px from the last and the estimate stayed at the groove:
+        beside CPU hogs, unseen cable 1052's Black was grasped at its empty groove,
+        released 41 ms later and the cable done with Black lying out. Let go to realign
+        another, unseen cable 67403's Black sprang back 200 px, was seen there only
+        unsure, and its estimate stayed where the jaws had let it go, inside its groove
+        region: done with it out. Not every unseated wire: one whose escape was seen is
+        where its estimate went, and holding it to sure sightings keeps misreads away
+        from it (unseen cable 67432, lost when that was let go at every unseating)."""
+        held_to_sure = list(strict) if lost_track is None else [
+            bool(s) and not lost for s, lost in zip(strict, lost_track, strict=True)]
         for i, t in enumerate(tips):
             if not t.visible or t.at_gripper:
                 self._at[i], self._count[i] = None, 0
-                self._called_out[i] &= not t.at_gripper   # taken up: carried now
                 continue
             at = self._at[i]
             away = at is None or (t.x - at[0]) ** 2 + (t.y - at[1]) ** 2 > self.radius2
