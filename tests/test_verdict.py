@@ -214,19 +214,3 @@ def test_a_carried_wire_let_go_leaves_no_jump_pending():
     est.set_carrier(None)                           # released into its groove
     assert not est.jump_pending(0)
 
-
-def test_a_jump_no_sighting_agrees_with_is_no_doubt_for_long():
-    """Unseen cable 67708: one sure misread of seated Red, 100 px off its groove, 0.7 s
-    before home, was still a jump waiting for its confirmation at home: a doubt, so Red
-    was called out and grasped on its body. A jump lapses as a doubt after 15 frames
-    without an agreeing sighting."""
-    est = TipEstimator(1, 1 / 60, gate_px=20.0, confirm_frames=3)
-    for k in range(3):
-        est.update(k / 60, [(531.0, 535.0)])
-    est.update(3 / 60, [(517.0, 632.0)])             # one misread beyond the gate
-    assert est.jump_pending(0)
-    for k in range(4, 4 + 15):
-        est.update(k / 60, [(math.nan, math.nan)])   # nothing seen of it
-    assert est.jump_pending(0)
-    est.update(19 / 60, [(math.nan, math.nan)])
-    assert not est.jump_pending(0)

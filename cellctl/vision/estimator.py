@@ -59,12 +59,6 @@ class TipEstimator:
         self.stale_s = stale_frames * frame_period_s
         self.horizon_s = horizon_frames * frame_period_s
         self.confirm = confirm_frames
-        # a held-back jump no sighting has agreed with for this long is no doubt any
-        # more: one frame's sure misread must not stay a doubt at home for good (unseen
-        # cable 67708: Red read once 100 px off its groove, 0.7 s before home, called
-        # out and grasped on its body). It may still be confirmed later: a wire pulled
-        # out may be seen only now and then (unseen cable 198: 130 ms apart)
-        self.jump_lapse_s = 15 * frame_period_s
         self.clear_of_jaws2 = (jaws_px + gate_px) ** 2
         # Gripper image positions of the last ~0.25 s, one per control step (ring buffer).
         self._ring = 256
@@ -84,8 +78,7 @@ class TipEstimator:
         self.vel = [[0.0, 0.0] for _ in range(n)]
         self.t_meas = [-math.inf] * n   # capture time of each wire's state
         self.t_seen = [-math.inf] * n   # capture time of its last detection
-        self._jump: list[list | None] = [None] * n   # [x, y, count, t] of a held-back jump
-        self._t_newest = -math.inf    # the newest capture time given to update()
+        self._jump: list[list | None] = [None] * n   # [x, y, count] of a held-back jump
         self.out_pos = [[math.nan, math.nan] for _ in range(n)]
         self.out_vel = [[0.0, 0.0] for _ in range(n)]
         self.dirs = [[math.nan, math.nan] for _ in range(n)]
@@ -144,7 +137,6 @@ class TipEstimator:
         (N,) true where the sighting is of the wire running under the gripper."""
         if dirs is not None:
             self._take_dirs(tips, dirs)
-        self._t_newest = max(self._t_newest, t_capture)
         a, b = self.alpha, self.beta
         for i, (zx, zy) in enumerate(tips):
             if not (math.isfinite(zx) and math.isfinite(zy)):
@@ -169,7 +161,7 @@ class TipEstimator:
                 px, py = (p[0], p[1]) if stale else (p[0] + v[0] * dt, p[1] + v[1] * dt)
                 rx, ry = zx - px, zy - py
                 if rx * rx + ry * ry > self.gate * self.gate and i != self.carrier:
-                    if self._jump_confirmed(i, zx, zy, t_capture):
+                    if self._jump_confirmed(i, zx, zy):
                         p[0], p[1], v[0], v[1] = zx, zy, 0.0, 0.0
                         self.t_meas[i] = self.t_seen[i] = t_capture
                     # a sighting held back is no sighting of the track: it must not keep
@@ -188,20 +180,17 @@ class TipEstimator:
             self.t_seen[i] = t_capture
 
     def jump_pending(self, i: int) -> bool:
-        """Sightings of wire i beyond the gate wait for their confirmation (and the last
-        of them is recent: `jump_lapse_s`)."""
-        j = self._jump[i]
-        return j is not None and self._t_newest - j[3] <= self.jump_lapse_s
+        """Sightings of wire i beyond the gate wait for their confirmation."""
+        return self._jump[i] is not None
 
-    def _jump_confirmed(self, i: int, x: float, y: float, t: float) -> bool:
-        """A sighting of wire i beyond the gate, at (x, y), captured at t: True once
-        `confirm_frames` in a row agree on that place (within the gate of each other;
-        frames without a sighting of it do not break the row)."""
+    def _jump_confirmed(self, i: int, x: float, y: float) -> bool:
+        """A sighting of wire i beyond the gate, at (x, y): True once `confirm_frames`
+        in a row agree on that place (within the gate of each other)."""
         j = self._jump[i]
         if j is None or (x - j[0]) ** 2 + (y - j[1]) ** 2 > self.gate ** 2:
-            self._jump[i] = [x, y, 1, t]
+            self._jump[i] = [x, y, 1]
             return False
-        j[0], j[1], j[2], j[3] = x, y, j[2] + 1, t
+        j[0], j[1], j[2] = x, y, j[2] + 1
         if j[2] >= self.confirm:
             self._jump[i] = None
             return True
@@ -222,7 +211,7 @@ class TipEstimator:
                 self._jump[i] = None
                 off[0] += self.alpha * (ox - off[0])
                 off[1] += self.alpha * (oy - off[1])
-            elif self._jump_confirmed(i, ox, oy, t):
+            elif self._jump_confirmed(i, ox, oy):
                 off[0], off[1] = ox, oy
         elif not self._offset_ok:
             return      # in the jaws, but where in them is not known yet
