@@ -59,11 +59,6 @@ class FeedWires:
         return est.predict(t)
 
     @property
-    def doubt(self) -> bool:
-        """The vision process doubts some seated wire is still in its groove."""
-        return bool(self.doubted)
-
-    @property
     def dirs(self) -> list:
         return self.est.dirs
 
@@ -142,11 +137,6 @@ class SharedWires:
             self._last_frame_id = frame
             self.t_last_frame = t
             self.frames += 1
-
-    @property
-    def doubt(self) -> bool:
-        """The vision process doubts some seated wire is still in its groove."""
-        return bool(self.doubted)
 
     @property
     def dirs(self) -> list:
