@@ -164,6 +164,7 @@ class _DriveLink:
         self.emcy_log = emcy_log
         self.emcy_count = 0
         self.rx1 = 0
+        self.late_cycles = 0      # SYNC cycles this drive left unanswered (_count_late)
 
     def on_tpdo1(self, can_id, data, timestamp) -> None:
         if len(data) >= 8:
@@ -241,6 +242,7 @@ class Canopen402(MotionDriver):
         self._state = JointState()
         self.tripped: MotionFault = MotionFault.NONE   # latched: quick stop sent
         self.late_cycles = 0
+        self._syncs = 0
         self.bus_errors = 0
         self.sdo = Commissioner("canopen402")
         self.rated_mnm: list[float] = [0.0] * self.n_axes   # from the config or 0x6076
@@ -455,6 +457,7 @@ class Canopen402(MotionDriver):
         for i, link in enumerate(self.links):
             if self._late_armed and link.rx1 == seen[i]:
                 self.late_cycles += 1
+                link.late_cycles += 1
             seen[i] = link.rx1
         self._late_armed = True              # the loop's first SYNC has no previous one
 
@@ -505,6 +508,18 @@ class Canopen402(MotionDriver):
             # quick stop on every drive from now on (write sends it), then torque off
             self.tripped = flags
         return s
+
+    @property
+    def syncs_sent(self) -> int:
+        """SYNCs sent since the frames were built (configure)."""
+        return self._syncs
+
+    @property
+    def late_cycles_by_node(self) -> dict[int, int]:
+        """The late cycles per drive (node id → count; their sum is `late_cycles`):
+        one drive late alone is that drive or its wiring, all of them together the
+        master's host or the bus."""
+        return {link.axis.node_id: link.late_cycles for link in self.links}
 
     @property
     def commissioned(self) -> dict[int, dict[str, int]]:

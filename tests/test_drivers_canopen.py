@@ -142,7 +142,9 @@ def test_the_position_is_carried_forward_by_velocity_at_most_extrapolate_s(cell)
 def test_late_cycles_count_sync_cycles_a_drive_left_unanswered_not_ticks(cell):
     """SYNC every 4 ticks (the HIL config): the ticks between two SYNCs are not late
     cycles (they were counted, 3 of every 4 per drive); a SYNC a drive leaves
-    unanswered is, once for that drive."""
+    unanswered is, once for that drive — and counted for that drive: a host's stall
+    makes every drive late at once (32 against a bound of 30 for the total once, on a
+    loaded host), the silent one alone is late beyond the others."""
     m = master(cell, sync_period_s=0.004, stale_s=1.0)
     m.configure()
     m.activate()
@@ -152,12 +154,19 @@ def test_late_cycles_count_sync_cycles_a_drive_left_unanswered_not_ticks(cell):
         # ~20 SYNCs, all answered bar a host's stall (6 seen on a noisy host); counting
         # ticks without a new TPDO gave ~180 here (three ticks in four, three drives)
         assert answered <= 15, answered
+        assert sum(m.late_cycles_by_node.values()) == answered
+        before = m.late_cycles_by_node
         cell.drives[1].silent = True               # drive 2 answers no SYNC for a while
+        s0 = m.syncs_sent
         cycle(m, 40)
+        syncs_silent = m.syncs_sent - s0
         cell.drives[1].silent = False
         cycle(m, 40)
-        late = m.read(0.0).late_cycles - answered
-        assert 8 <= late <= 30, late               # the ~11 SYNCs it left unanswered
+        late = {n: c - before[n] for n, c in m.late_cycles_by_node.items()}
+        beyond = late[2] - max(late[1], late[3])
+        # each SYNC it left unanswered, give or take the one at either end
+        assert abs(beyond - syncs_silent) <= 3, (late, syncs_silent)
+        assert m.read(0.0).late_cycles - answered == sum(late.values())
     finally:
         m.cleanup()
 

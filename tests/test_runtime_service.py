@@ -19,6 +19,11 @@ from cellctl.runtime.supervision import Mode
 from drivers.base import MotionFault
 
 TRUTH = {"CELLCTL__SIM__SERVICE_VISION": "truth"}
+# The fault-injection service below stands a burst of late ticks three times as long as
+# the default: once, on a loaded host, 20 late ticks in a row faulted it 0.3 s into a
+# cable, before the CPU hog it was waiting to inject (the threshold itself is tested in
+# test_runtime_loop.py; the hog still trips it: its 1 s stall is beyond loop.max_stall_s).
+FAULT_SERVICE = {**TRUTH, "CELLCTL__LOOP__MAX_MISSED_IN_ROW": "60"}
 
 
 def wait_for(pred, timeout_s: float, step_s: float = 0.005):
@@ -34,7 +39,7 @@ def wait_for(pred, timeout_s: float, step_s: float = 0.005):
 @pytest.fixture(scope="module")
 def svc(tmp_path_factory):
     lines = []
-    s = CellService(ServiceOptions(environ=TRUTH, first_seed=1, log=lines.append,
+    s = CellService(ServiceOptions(environ=FAULT_SERVICE, first_seed=1, log=lines.append,
                                    data_dir=str(tmp_path_factory.mktemp("data"))))
     s.lines = lines
     s.start()
@@ -171,13 +176,26 @@ def test_the_carried_offset_starts_where_the_wire_was_taken_up(tmp_path):
     (the carrier flag is sampled once a frame): 19 px off, the wire was taken for lost
     and let go, then released 2.9 mm from its groove and reported done with three wires
     seated (or timed out) — 6 of 6 runs; the in-process loop did it right. The control
-    process now says when it took the wire up (`carried_since`)."""
-    p = cellctl("run", "--cables", "1", "--first-seed", "13", "--data-dir", str(tmp_path))
-    out, err = p.communicate(timeout=120)
-    assert p.returncode == 0, err
-    cable = next(json.loads(x) for x in out.splitlines() if '"cable"' in x)
-    assert cable["outcome"] == "done" and cable["seated_truth"] == 4
-    assert cable["regrasps"] == 0
+    process now says when it took the wire up (`carried_since`).
+
+    Done with four wires seated on one of at most two runs, and never done with a wire
+    out: the service's timing is the host's, and on a busy one cable 13 now and then
+    costs re-grasps or is rejected (a re-grasp once in a fresh-clone run of the suite;
+    beside one CPU hog, 2 of 26 runs rejected on session thirteen's build, and on the
+    build before it 2 rejected and one done with Black out in 12). The bug failed every
+    run."""
+    cables = []
+    for attempt in range(2):
+        p = cellctl("run", "--cables", "1", "--first-seed", "13",
+                    "--data-dir", str(tmp_path / f"run{attempt}"))
+        out, err = p.communicate(timeout=120)
+        assert p.returncode == 0, err
+        cables.append(next(json.loads(x) for x in out.splitlines() if '"cable"' in x))
+        if cables[-1]["outcome"] == "done":
+            break
+    assert all(c["outcome"] != "done" or c["seated_truth"] == 4 for c in cables), cables
+    assert cables[-1]["outcome"] == "done", cables
+    cable = cables[-1]
     # what `bench service` counts as done with a wire out: none here; the line the old
     # build printed for this cable, one
     from cellctl.bench.service import _done_with_a_wire_out
