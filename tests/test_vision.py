@@ -117,18 +117,13 @@ def test_a_tip_at_the_image_edge_is_tracked_in_its_clipped_window(cfg):
     assert math.hypot(tips[3].x - u, tips[3].y - v) < 1.5
 
 
-def test_a_tracked_end_under_another_wire_is_looked_for_beyond_it(cfg):
-    """Unseen cable 57070: Green, seated, was pulled out of its groove under Black;
-    tracked where it was seated, its window showed it running under Black and the end
-    there (0.3, never sure) stood for good while its own end lay 100 px on, in the
-    open, where the whole-frame search found it at 0.84. A tracked end under another
-    wire is looked for on the whole frame every COVERED_SEARCH_EVERY frames."""
+def _white_under_another(cfg):
+    """Random cable 1 and White's body: the scene, truth, White's index, a fresh
+    detector (one whole frame seen) and White's body points in pixels."""
     from scenes import scene
 
-    from cellctl.vision.pipeline import COVERED_SEARCH_EVERY
-
     recipe, world, r, f = scene(cfg, 1)
-    truth, i = f.truth.tips_px, 1
+    i = 1
     body = r.camera.project(np.column_stack([world.wire_points_xy(i),
                                              np.full(len(world.wire_points_xy(i)), 0.0005)]))
 
@@ -138,24 +133,68 @@ def test_a_tracked_end_under_another_wire_is_looked_for_beyond_it(cfg):
         d.detect(f.image)
         return d
 
-    def off(t):
-        return math.hypot(t.x - truth[i][0], t.y - truth[i][1])
+    return f, i, detector, body
 
-    # a place on White's body where its window shows it running under another wire
+
+def test_a_tracked_end_under_another_wire_is_looked_for_beyond_it(cfg):
+    """Unseen cable 57070: Green, seated, was pulled out of its groove under Black;
+    tracked where it was seated, its window showed it running under Black and the end
+    there (0.3, never sure) stood for good while its own end lay 100 px on, in the
+    open, where the whole-frame search found it at 0.84. A tracked end under another
+    wire is looked for on the whole frame (every COVERED_SEARCH_EVERY frames), and an
+    end found out beyond the cover is then tracked there, frame after frame, with no
+    more whole-frame looks — though the prediction stays where the wire was (unseen
+    cable 68723: Green, pulled out, seen sure 100 px on once every 0.4 s and tracked
+    back at its groove in between; done with Green out)."""
+    from cellctl.vision.pipeline import COVERED_SEARCH_EVERY
+
+    f, i, detector, body = _white_under_another(cfg)
+    truth = f.truth.tips_px
+
+    def at_end(t):
+        return (t.visible and t.confidence >= 0.5
+                and math.hypot(t.x - truth[i][0], t.y - truth[i][1]) < 3.0)
+
+    # a place on White's body where its window shows it running under another wire:
+    # there the whole-frame look finds the end, and the end is followed from then on
     for p in body[2:-2]:
         predicted = truth.copy()
         predicted[i] = p
         det = detector()
-        seq = [det.detect(f.image, predicted=predicted)[i]
-               for _ in range(2 * COVERED_SEARCH_EVERY + 1)]
-        if seq[1].visible and seq[1].covered and off(seq[1]) > 40.0:
+        seq, looked = [], []
+        for _ in range(2 * COVERED_SEARCH_EVERY + 1):
+            seq.append(det.detect(f.image, predicted=predicted)[i])
+            looked.append(i in det.last_reacquired)
+        if looked[0] and all(at_end(t) for t in seq) and not any(looked[1:]):
+            break
+    else:
+        pytest.fail("no place on White's body from which its end was found and followed")
+
+
+def test_a_covered_ends_look_that_ran_into_the_gripper_is_taken_again_soon(cfg):
+    """The whole-frame look for a covered end whose path runs into the gripper's
+    silhouette did not see the end: it is taken again LOST_SEARCH_EVERY frames on,
+    not COVERED_SEARCH_EVERY (unseen cable 68723: Green's end under the gripper on its
+    way home at the one look, the next 0.4 s later)."""
+    from cellctl.vision.pipeline import COVERED_SEARCH_EVERY, LOST_SEARCH_EVERY
+
+    f, i, detector, body = _white_under_another(cfg)
+    truth = f.truth.tips_px
+    gripper = truth[i] + [0.0, 4.0]            # over White's end
+    for p in body[2:-2]:
+        predicted = truth.copy()
+        predicted[i] = p
+        det = detector()
+        first = det.detect(f.image, predicted=predicted, gripper_px=gripper)[i]
+        if i in det.last_reacquired and first.covered:
             break
     else:
         pytest.fail("no place on White's body under another wire")
-    at_end = [t.visible and off(t) < 3.0 and t.confidence >= 0.5 for t in seq]
-    assert at_end == [k % COVERED_SEARCH_EVERY == 0 for k in range(len(seq))]
-    assert all(t.covered and t.confidence < 0.5 for t, e in zip(seq, at_end, strict=True)
-               if not e)
+    looks = []
+    for _ in range(COVERED_SEARCH_EVERY):
+        det.detect(f.image, predicted=predicted, gripper_px=gripper)
+        looks.append(i in det.last_reacquired)
+    assert looks.index(True) == LOST_SEARCH_EVERY - 1, looks
 
 
 def _detected_in_closed_loop(cfg, monkeypatch, seed: int, t_s: float) -> dict:

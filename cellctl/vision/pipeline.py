@@ -126,6 +126,7 @@ class WireDetector:
         self._seen: list[tuple[float, float, int] | None] = [None] * n   # x, y, frame
         self._missed_at: list[int | None] = [None] * n   # whole-frame search, not found
         self._covered_searched = [-COVERED_SEARCH_EVERY] * n  # frame of the last look
+        self._out_beyond: list[int | None] = [None] * n   # followed there since (frame)
         self._memo: list[WindowMemo | None] = [None] * n   # the last tracking window's tip
         self.timing_ms: dict[str, float] = {}
         self._sheath_at: int | None = None   # the frame the sheath exit was located on
@@ -137,6 +138,7 @@ class WireDetector:
         self._seen = [None] * len(self._seen)
         self._missed_at = [None] * len(self._missed_at)
         self._covered_searched = [-COVERED_SEARCH_EVERY] * len(self._covered_searched)
+        self._out_beyond = [None] * len(self._out_beyond)
         self._memo = [None] * len(self._memo)
         self._sheath_at = None
         self.sheath_box_px = None    # the next cable's sheath lies elsewhere
@@ -174,6 +176,9 @@ class WireDetector:
         t0 = time.perf_counter()
         self._check(image)
         n = len(self.colors.wires)
+        self._frame_no += 1
+        if predicted is not None and self._table is not None:
+            predicted = self._with_own_sightings(predicted)   # pinhole px, as they are
         if self.lens is not None:
             if predicted is not None:
                 predicted = self.lens.distort(predicted)
@@ -181,10 +186,9 @@ class WireDetector:
                 gripper_px = self.lens.distort([gripper_px])[0]
         # the gripper on the binned image (pixel i at full-res 2i + 0.5)
         g = None if gripper_px is None else (np.asarray(gripper_px, float) - 0.5) / 2.0
-        self._frame_no += 1
         tips: list[WireTip | None] = [None] * n
         if predicted is not None and self._table is not None:
-            for i, p in enumerate(self._with_own_sightings(predicted)):
+            for i, p in enumerate(predicted):
                 if np.all(np.isfinite(p)):
                     tips[i] = self._track(image, i, p, g)
         todo = [i for i in range(n) if tips[i] is None]
@@ -203,9 +207,11 @@ class WireDetector:
                 found = full[i].visible and not full[i].at_gripper
                 self._missed_at[i] = None if found else self._frame_no
             for i in recheck:
-                self._covered_searched[i] = self._frame_no
+                self._covered_searched[i] = self._recheck_looked(full[i])
                 if self._comes_out_beyond(tips[i], full[i]):
                     tips[i] = full[i]
+                    if full[i].confidence >= self.keep_confidence:
+                        self._out_beyond[i] = self._frame_no   # followed: _follow_out_beyond
         self.last_reacquired = sorted(todo + recheck)
         tips = [WireTip(t.color, None, None, False, 0.0) if t.at_gripper and i != held else t
                 for i, t in enumerate(tips)]
@@ -218,6 +224,7 @@ class WireDetector:
         for i, t in enumerate(tips):
             if t.visible and not t.at_gripper:
                 self._seen[i] = (t.x, t.y, self._frame_no)
+        self._follow_out_beyond(tips)
         t2 = time.perf_counter()
         self.timing_ms = {"track": (t1 - t0) * 1e3, "reacquire": (t2 - t1) * 1e3,
                           "total": (t2 - t0) * 1e3}
@@ -226,13 +233,33 @@ class WireDetector:
     # ---- internals --------------------------------------------------------------
     def _with_own_sightings(self, predicted) -> np.ndarray:
         """The predicted tips, with the detector's own recent sighting (pinhole px) where
-        the estimator has none."""
+        the estimator has none, or where the wire's end was last seen coming out
+        beyond the cover its tracked end ran under (`_follow_out_beyond`)."""
         out = np.array(predicted, float, copy=True)
         for i, seen in enumerate(self._seen):
-            if (seen is not None and not np.all(np.isfinite(out[i]))
-                    and self._frame_no - seen[2] <= OWN_SIGHTING_FRAMES):
+            if seen is None or self._frame_no - seen[2] > OWN_SIGHTING_FRAMES:
+                continue
+            if not np.all(np.isfinite(out[i])) or self._out_beyond[i] == seen[2]:
                 out[i] = seen[:2]
         return out
+
+    def _follow_out_beyond(self, tips: list[WireTip]) -> None:
+        """A wire whose end a whole-frame look found, sure, out beyond the cover its
+        tracked end runs under is tracked there on the next frames, not at the
+        prediction, for as long as its end is seen there sure. The prediction of a
+        seated wire is its groove: tracked there again, its covered end was all the
+        estimator got between looks 24 frames apart (unseen cable 68723: Green pulled
+        out of its groove under Black, seen sure 100 px on once every 0.4 s, the jump
+        never confirmed; the cable was done with Green out). Only a sure end is
+        followed: an unsure one found beyond (where seated Red's body dived under
+        Green, 0.30) was read there as an open end by the window, a doubt at home, and
+        Red was called out (unseen cable 69188: `reseat_limit:0`)."""
+        for i, t in enumerate(tips):
+            k = self._out_beyond[i]
+            if k is None or k == self._frame_no:
+                continue
+            sure = t.visible and not t.at_gripper and t.confidence >= self.keep_confidence
+            self._out_beyond[i] = self._frame_no if sure and k == self._frame_no - 1 else None
 
     def _covered_due(self, tips: list[WireTip | None], searching: bool) -> list[int]:
         """The wires tracked to an end that runs on under another wire, due a look on
@@ -247,6 +274,17 @@ class WireDetector:
                 if t is not None and t.covered
                 and (searching
                      or self._frame_no - self._covered_searched[i] >= COVERED_SEARCH_EVERY)]
+
+    def _recheck_looked(self, found: WireTip) -> int:
+        """The frame a covered end's whole-frame look counts as taken on: this one,
+        unless the path ran into the gripper's silhouette — its end was not seen, so
+        it is looked for again LOST_SEARCH_EVERY frames on, as a wire not found is
+        (unseen cable 68723: Green pulled out of its groove, its end under the gripper
+        on its way home at the one look; the next was due 0.4 s on, after the cell had
+        been called done with Green out)."""
+        if found.at_gripper:
+            return self._frame_no - COVERED_SEARCH_EVERY + LOST_SEARCH_EVERY
+        return self._frame_no
 
     def _comes_out_beyond(self, covered: WireTip, found: WireTip) -> bool:
         """Whether the whole-frame search's end `found` is the wire coming out beyond
