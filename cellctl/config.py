@@ -150,6 +150,10 @@ class GripperLogicConfig(_Strict):
     lost_window_s: NonNegFloat = 0.05  # w_i must stay < 0.5 this long to call the wire lost
     escape_window_s: NonNegFloat = 0.03  # a_j must stay > 0.5 this long to call it escaped
     max_regrasps: Annotated[int, Field(ge=0)] = 5  # losses of one wire before a fault
+    # eq. (8)'s target never yet seen (a wire hidden under the others all along): the
+    # fault `unseen:i` after waiting this long for it, rather than the cable's timeout
+    # (0: no limit)
+    unseen_limit_s: NonNegFloat = 5.0
     # a seated wire whose groove lies this near the gripper may be hidden by it or by the
     # wire it carries: no escape is called for it until the gripper has moved on
     occlusion_radius_px: NonNegFloat = 120.0

@@ -77,6 +77,36 @@ def test_unseen_wire_waits_at_home(ctrl):
     assert np.allclose(out.x_o, ctrl.home_px)
 
 
+def test_a_wire_never_seen_is_a_named_fault_after_the_unseen_limit(ctrl, cfg):
+    """Unseen cable 68245: Red ran under Green from the sheath to its end and was never
+    found; the cell waited for it until the cable's timeout (20 s). It now gives up
+    after `unseen_limit_s` with the fault naming the wire; seen in time, no fault."""
+    limit = cfg.controller.grip.unseen_limit_s
+    assert limit > 0
+    q = home_q(ctrl)
+    hidden = ctrl.grooves_px + 100.0
+    hidden[0] = np.nan
+
+    def run_until(t_end, wires_at):
+        out, t = None, 0.0
+        while t <= t_end:
+            out = ctrl.step(t, q, np.zeros(3), wires_at(t), False)
+            if out.fault is not None:
+                break
+            t += 0.001
+        return out, t
+
+    ctrl.reset()
+    out, t = run_until(limit + 0.1, lambda t: hidden)
+    assert out.fault == "unseen:0" and out.phase is Phase.FAULT
+    assert limit - 0.002 <= t <= limit + 0.002
+    assert np.all(out.tau == 0.0)
+    ctrl.reset()                           # Red comes into view just in time
+    seen = ctrl.grooves_px + 100.0
+    out, _ = run_until(limit + 0.1, lambda t: hidden if t < limit - 0.1 else seen)
+    assert out.fault is None and out.target == 0 and out.phase is not Phase.WAIT
+
+
 def test_a_wire_lost_from_view_keeps_its_last_position(ctrl):
     ctrl.reset()
     wires = ctrl.grooves_px + 100.0

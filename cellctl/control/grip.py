@@ -49,6 +49,7 @@ class GripSequencer:
         self.seen = [False] * self.n
         self.all_seen = False
         self.lost_since: float | None = None
+        self.wait_since: float | None = None   # WAIT for a target never seen, since
         # a wire held behind its tip: lost when its tip is farther than this from the
         # jaws (set by the controller at the grasp; 0: eq. (3) alone decides)
         self.reach_px = 0.0
@@ -284,11 +285,23 @@ class GripSequencer:
             return True
         return False
 
+    def _wait_for(self, t: float, target: int) -> None:
+        """WAIT for a target never seen: after `unseen_limit_s` the fault `unseen:i`. A
+        wire hidden under the others from the sheath to its end is never found, and the
+        cell waited for it until the cable's timeout (20 s in `cellctl sim`, 60 s in the
+        service: unseen cable 68245, Red under Green all along)."""
+        if self.wait_since is None:
+            self.wait_since = t
+        elif 0.0 < self.cfg.unseen_limit_s <= t - self.wait_since:
+            self.fault = f"unseen:{target}"
+
     def _free(self, t: float, x: float, y: float, target: int | None, approach: list,
               known: list, at_rest: bool, home_dist2: float, event: tuple | None
               ) -> tuple | None:
         """Gripper open, nothing held (GRASP, HOME, WAIT): eq. (8) chooses where to go;
         close when on the target's grasp point and nearly at rest."""
+        if target is None or known[target]:
+            self.wait_since = None
         if target is None:
             self.phase = Phase.HOME
             if not self.home_reported and home_dist2 <= 4.0 and at_rest:
@@ -298,6 +311,7 @@ class GripSequencer:
         self.home_reported = False
         if not known[target]:
             self.phase = Phase.WAIT
+            self._wait_for(t, target)
             return event
         self.phase = Phase.GRASP
         wx, wy = approach[target]

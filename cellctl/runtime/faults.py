@@ -46,6 +46,8 @@ CABLE_FAULTS: dict[str, str] = {
     "regrasp_limit": "a wire kept slipping out of the gripper",
     "reseat_limit": "a wire never stayed in its groove",
     "timeout": "the cable was not aligned within sim.max_time_s",
+    "unseen": ("a wire to be grasped next was never seen within "
+               "controller.grip.unseen_limit_s (hidden under the others?)"),
 }
 FAULT_NAMES: tuple[str, ...] = (*CELL_FAULTS, *CABLE_FAULTS)
 FAULT_CODE: dict[str, int] = {n: i + 1 for i, n in enumerate(FAULT_NAMES)}
