@@ -180,10 +180,10 @@ def test_the_carried_offset_starts_where_the_wire_was_taken_up(tmp_path):
 
     Done with four wires seated on one of at most two runs, and never done with a wire
     out: the service's timing is the host's, and on a busy one cable 13 now and then
-    costs re-grasps or is rejected (a re-grasp once in a fresh-clone run of the suite;
-    beside one CPU hog, 2 of 26 runs rejected on session thirteen's build, and on the
-    build before it 2 rejected and one done with Black out in 12). The bug failed every
-    run."""
+    costs re-grasps or is rejected (a re-grasp once in a fresh-clone run of the suite,
+    rejected once in a `make test` run; beside one CPU hog 6 of 6 done, as on the build
+    before; beside three CPU-bound processes 2 of 20 rejected, and on the build before
+    2 of 12 rejected and one done with Black out). The bug failed every run."""
     cables = []
     for attempt in range(2):
         p = cellctl("run", "--cables", "1", "--first-seed", "13",
