@@ -28,7 +28,8 @@ from sim_backend.grooves import GrooveFixture
 from sim_backend.layout import CellLayout
 from sim_backend.mjcf import build_mjcf, initial_wire_qpos, true_arm_params
 
-EQUALITY = mujoco.mjtConstraint.mjCNSTR_EQUALITY
+# an int: comparing a numpy integer with MuJoCo's enum costs ~4 µs, with an int 0.15 µs
+EQUALITY = int(mujoco.mjtConstraint.mjCNSTR_EQUALITY)
 _log = logging.getLogger("cellctl.sim")
 
 
@@ -101,6 +102,7 @@ class SimWorld:
         d.qpos[0:3] = arm.ik(home[0], home[1], self.cfg.controller.z_work_m)
         d.eq_active[:] = 0
         mujoco.mj_forward(self.model, d)
+        self._solve = _LastSolve(d)
         self.t = 0.0
         self.gripper.reset()
         self.grooves.reset()
@@ -176,17 +178,9 @@ class SimWorld:
         return math.hypot(*self._planar_force_xy(eq))
 
     def _planar_force_xy(self, eq: int) -> tuple[float, float]:
-        """(x, y) of the force in an active connect constraint (world axes).
-
-        MuJoCo puts equality rows first, three per active connect in id order, so the
-        rows are found by counting; the type/id check guards that assumption."""
-        d = self.data
-        r = 3 * sum(d.eq_active[:eq].tolist())    # a Python sum: 10x cheaper than numpy's
-        if r + 1 < d.nefc and d.efc_type[r] == EQUALITY and d.efc_id[r] == eq:
-            return float(d.efc_force[r]), float(d.efc_force[r + 1])
-        rows = np.flatnonzero((d.efc_type == EQUALITY) & (d.efc_id == eq))
-        return (float(d.efc_force[rows[0]]), float(d.efc_force[rows[1]])) if len(rows) >= 2 \
-            else (0.0, 0.0)
+        """(x, y) of the force in an active connect constraint (world axes), from the
+        last step's solve (`_LastSolve`, read at the top of this step)."""
+        return self._solve.planar_xy(eq)
 
     def _in_quill(self, p_world: np.ndarray) -> np.ndarray:
         d = self.data
@@ -250,6 +244,8 @@ class SimWorld:
     def step(self) -> None:
         d = self.data
         t = self.t
+        # the last solve's constraint rows, before this step's events switch any on or off
+        self._solve = _LastSolve(d)
         # plain floats: this runs every millisecond (the tips are read only when needed)
         tx, ty = d.site_xpos[self._tool, 0:2].tolist()
         px, py = self._tool_prev
@@ -316,3 +312,34 @@ class SimWorld:
             if self._hand_on.get(h.wire) is not h:
                 self._hand_on[h.wire] = h
                 self._tie(eq, (0.0, 0.0, 0.0))
+
+
+class _LastSolve:
+    """The constraint forces of MuJoCo's last solve, read once a step: each access to an
+    MjData array builds a new view (about a microsecond), and the clamp's and grooves'
+    checks read rows of three of them for every held or seated wire each millisecond
+    (a sixth of a simulated tick went there).
+
+    MuJoCo puts equality rows first, three per active connect in id order, so a
+    constraint's rows are found by counting the active ones before it — as they were
+    in that solve; the type/id check guards the assumption, and a constraint not in it
+    (switched on since) has no force."""
+
+    __slots__ = ("_first_row", "_force", "_id", "_nefc", "_type")
+
+    def __init__(self, d):
+        rows, r = [], 0
+        for active in d.eq_active.tolist():
+            rows.append(r)
+            r += 3 * active
+        self._first_row = rows
+        self._nefc = d.nefc
+        self._type, self._id, self._force = d.efc_type, d.efc_id, d.efc_force
+
+    def planar_xy(self, eq: int) -> tuple[float, float]:
+        r = self._first_row[eq]
+        f = self._force
+        if r + 1 < self._nefc and self._type[r] == EQUALITY and self._id[r] == eq:
+            return float(f[r]), float(f[r + 1])
+        rows = np.flatnonzero((self._type == EQUALITY) & (self._id == eq))
+        return (float(f[rows[0]]), float(f[rows[1]])) if len(rows) >= 2 else (0.0, 0.0)
