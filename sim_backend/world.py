@@ -325,18 +325,26 @@ class _LastSolve:
     in that solve; the type/id check guards the assumption, and a constraint not in it
     (switched on since) has no force."""
 
-    __slots__ = ("_first_row", "_force", "_id", "_nefc", "_type")
+    __slots__ = ("_active", "_d", "_first_row", "_force", "_id", "_nefc", "_type")
 
     def __init__(self, d):
+        self._d = d
+        self._active = d.eq_active.tolist()   # as in that solve: this step's events change it
+        self._first_row: list[int] | None = None   # read on the first check, if any
+
+    def _read(self) -> None:
         rows, r = [], 0
-        for active in d.eq_active.tolist():
+        for active in self._active:
             rows.append(r)
             r += 3 * active
+        d = self._d
         self._first_row = rows
         self._nefc = d.nefc
         self._type, self._id, self._force = d.efc_type, d.efc_id, d.efc_force
 
     def planar_xy(self, eq: int) -> tuple[float, float]:
+        if self._first_row is None:
+            self._read()
         r = self._first_row[eq]
         f = self._force
         if r + 1 < self._nefc and self._type[r] == EQUALITY and self._id[r] == eq:

@@ -126,7 +126,7 @@ class WireDetector:
         self._seen: list[tuple[float, float, int] | None] = [None] * n   # x, y, frame
         self._missed_at: list[int | None] = [None] * n   # whole-frame search, not found
         self._covered_searched = [-COVERED_SEARCH_EVERY] * n  # frame of the last look
-        self._out_beyond: list[int | None] = [None] * n   # followed there since (frame)
+        self._out_beyond: list[int | None] = [None] * n   # followed: last seen there (frame)
         self._memo: list[WindowMemo | None] = [None] * n   # the last tracking window's tip
         self.timing_ms: dict[str, float] = {}
         self._sheath_at: int | None = None   # the frame the sheath exit was located on
@@ -239,7 +239,7 @@ class WireDetector:
         for i, seen in enumerate(self._seen):
             if seen is None or self._frame_no - seen[2] > OWN_SIGHTING_FRAMES:
                 continue
-            if not np.all(np.isfinite(out[i])) or self._out_beyond[i] == seen[2]:
+            if not np.all(np.isfinite(out[i])) or self._out_beyond[i] is not None:
                 out[i] = seen[:2]
         return out
 
@@ -256,10 +256,10 @@ class WireDetector:
         Red was called out (unseen cable 69188: `reseat_limit:0`)."""
         for i, t in enumerate(tips):
             k = self._out_beyond[i]
-            if k is None or k == self._frame_no:
+            if k is None or k == self._frame_no:    # not followed, or found this frame
                 continue
             sure = t.visible and not t.at_gripper and t.confidence >= self.keep_confidence
-            self._out_beyond[i] = self._frame_no if sure and k == self._frame_no - 1 else None
+            self._out_beyond[i] = self._frame_no if sure else None
 
     def _covered_due(self, tips: list[WireTip | None], searching: bool) -> list[int]:
         """The wires tracked to an end that runs on under another wire, due a look on
