@@ -220,6 +220,11 @@ class LoopConfig(_Strict):
     max_missed_in_row: Annotated[int, Field(ge=1)] = 20  # deadlines missed → fault
     max_stall_s: Annotated[float, Field(gt=0, le=10)] = 0.5  # one tick this late → fault
     sched_fifo_priority: Annotated[int, Field(ge=0, le=99)] = 80  # 0: no SCHED_FIFO
+    # the control process' other threads — the drivers' bus receivers (canopen's and
+    # python-can's notifiers) — SCHED_FIFO at this priority, off the loop's core: a TPDO
+    # is taken when it arrives, not when the detector lets go of the other core.
+    # 0: leave them under the normal scheduler
+    io_thread_priority: Annotated[int, Field(ge=0, le=98)] = 70
     cpu: Annotated[int, Field(ge=0)] | None = None  # the control process' core; None: last
     spin_us: Annotated[float, Field(ge=0, le=2000)] = 150.0  # busy-wait before a deadline
     # PM QoS request while the loop runs (µs; 0: no deep idle); None: leave as it is
@@ -378,6 +383,11 @@ class HilConfig(_Strict):
     host: str = "127.0.0.1"
     port: Annotated[int, Field(ge=1, le=65535)] = 5400   # python-can-remote's WebSocket
     camera_shm: str = Field("cellctl_hil_camera", pattern=r"^[A-Za-z0-9_]+$")
+    # The emulated devices' threads (bus, WebSocket, SYNC handler, heartbeats) run
+    # SCHED_FIFO at this priority, below the control loop's: real drives have CPUs of
+    # their own, and under the normal scheduler beside the detector the drives' answers
+    # came 20-60 ms late. The renderer stays under the normal scheduler. 0: no SCHED_FIFO
+    sched_fifo_priority: Annotated[int, Field(ge=0, le=98)] = 60
 
 
 class CellConfig(_Strict):

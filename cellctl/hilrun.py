@@ -57,7 +57,8 @@ def start_server(config: str, scenario: str, seed: int, env: dict[str, str],
 @contextmanager
 def hil_service(config: str, scenario: str, seed: int, log):
     """The HIL server as a child process and, started against it, the service with the
-    config's device drivers for one cable: yields (service, commissioning time s, the
+    config's device drivers for one cable: yields (service, its start-up time s — from
+    spawning its processes to the control loop ready, commissioning included — the
     world's summary — filled with the server's events once both have stopped)."""
     port = free_port()
     camera = f"cellctl_hil_{os.getpid()}_{secrets.token_hex(2)}"
@@ -86,13 +87,23 @@ def hil_service(config: str, scenario: str, seed: int, log):
                 world.update(json.loads(events_file.read_text()))
 
 
+def commissioning(svc: CellService) -> dict[str, float]:
+    """The devices' commissioning as the control process timed it: configure (every
+    drive's and the I/O module's SDO values written and read back, PDO mappings) and
+    activate (the CiA 402 state machine to OPERATION ENABLED, the first TPDOs in)."""
+    conf, act = svc.state("configure_s"), svc.state("activate_s")
+    return {"commissioning_s": round(conf + act, 3), "configure_s": round(conf, 3),
+            "activate_s": round(act, 3)}
+
+
 def run(scenario: str, seed: int = 0, config: str | None = None) -> dict:
     config = str(config or HIL_CONFIG)
     cfg = load_config(config)
     recipe = cfg.load_recipe()
     lines: list[dict] = []
     wall0 = time.perf_counter()
-    with hil_service(config, scenario, seed, lines.append) as (svc, commissioning_s, world):
+    with hil_service(config, scenario, seed, lines.append) as (svc, start_s, world):
+        commissioned = commissioning(svc)
         svc.produce()
     rec = svc.records[0] if svc.records else None
     events = list(world.get("events", []))
@@ -119,7 +130,8 @@ def run(scenario: str, seed: int = 0, config: str | None = None) -> dict:
         "max_abs_torque_nm": list(rec.max_abs_torque_nm) if rec else None,
         "sim_time_s": world.get("sim_time_s"), "wall_time_s": round(time.perf_counter() - wall0, 3),
         "vision": "pipeline", "disturbance": world.get("disturbance", ""), "fault": fault,
-        "hil": {"commissioning_s": round(commissioning_s, 3), "syncs": world.get("syncs"),
+        "hil": {**commissioned, "service_start_s": round(start_s, 3),
+                "syncs": world.get("syncs"),
                 "frames": world.get("frames"),
                 "late_device_cycles": rec.late_device if rec else None,
                 "loop_late_1ms": rec.late_1ms if rec else None,

@@ -281,7 +281,8 @@ def _main_hil(args) -> int:
         ct = "—" if s["cycle_time_s"] is None else f"{s['cycle_time_s']:.2f} s"
         print(f"{s['scenario']} seed {s['seed']} over HIL: "
               f"{'SUCCESS' if s['success'] else 'FAILED'}  cycle {ct}  "
-              f"commissioning {s['hil']['commissioning_s']:.2f} s  late device cycles "
+              f"commissioning {s['hil']['commissioning_s']:.2f} s (service start-up "
+              f"{s['hil']['service_start_s']:.2f} s)  late device cycles "
               f"{s['hil']['late_device_cycles']} (of {s['hil']['syncs']} SYNCs, per drive)")
         for e in s["events"]:
             print(f"  {e['t']:7.3f}  {e['kind']:<10} {e['wire'] or ''}")

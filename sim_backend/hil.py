@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from cellctl.config import CellConfig, load_config
+from cellctl.runtime.rt import fifo_threads
 from drivers.axes import AxisUnits
 from drivers.camera_shm import ShmCameraWriter
 from sim_backend.canopen_devices import EmulatedDrive, EmulatedIO, SyncHub
@@ -256,6 +257,11 @@ def main(argv: list[str] | None = None) -> int:
     for s in (signal.SIGTERM, signal.SIGINT):
         signal.signal(s, lambda *_: stop.set())
     srv = HilServer(cfg, a.scenario, a.seed)
+    if cfg.hil.sched_fifo_priority > 0:
+        # after the render process has started (it stays under the normal scheduler)
+        for w in fifo_threads(cfg.hil.sched_fifo_priority, None, skip_caller=False,
+                              who="the emulated devices"):
+            print(f"sim_backend serve: warning: {w}", file=sys.stderr, flush=True)
     print(json.dumps({"event": "hil_ready", "port": cfg.hil.port, "camera": cfg.hil.camera_shm,
                       "scenario": a.scenario, "seed": a.seed}), flush=True)
     try:

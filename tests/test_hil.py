@@ -8,6 +8,7 @@ import json
 import os
 import secrets
 import time
+from pathlib import Path
 
 import pytest
 
@@ -108,6 +109,44 @@ def test_the_server_reports_the_worlds_events_at_exit(tmp_path):
     assert ev["disturbance"].startswith("green pulled out") and ev["seated"] == [False] * 4
 
 
+def _children(pid: int) -> list[int]:
+    kids = []
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                stat = Path(f"/proc/{d}/stat").read_text()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+                kids.append(int(d))
+    return kids
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason="SCHED_FIFO needs root")
+def test_the_emulated_devices_run_fifo_below_the_loop_and_the_renderer_does_not(tmp_path):
+    """Real drives have CPUs of their own: the server's threads (bus, WebSocket, SYNC
+    handler, heartbeats) run SCHED_FIFO below the control loop; its renderer, heavy,
+    stays under the normal scheduler beside the detector."""
+    port = free_port()
+    env = hilrun.hil_environ(port, f"cellctl_hil_test_{secrets.token_hex(3)}")
+    server = hilrun.start_server(str(hilrun.HIL_CONFIG), "exp1", 0, env,
+                                 str(tmp_path / "events.json"))
+    try:
+        cfg = load_config(hilrun.HIL_CONFIG, {**os.environ, **env})
+        want = cfg.hil.sched_fifo_priority
+        assert 0 < want < cfg.loop.sched_fifo_priority
+        tids = [int(t) for t in os.listdir(f"/proc/{server.pid}/task")]
+        assert len(tids) > 3
+        assert all(os.sched_getscheduler(t) == os.SCHED_FIFO for t in tids)
+        assert {os.sched_getparam(t).sched_priority for t in tids} == {want}
+        renderers = _children(server.pid)
+        assert renderers, "the render process"
+        assert all(os.sched_getscheduler(p) == os.SCHED_OTHER for p in renderers)
+    finally:
+        server.terminate()
+        server.wait(10)
+
+
 @pytest.mark.xfail(strict=False, reason=(
     "known open (issue 9): fails while the host steals CPU. Session nine's machine all "
     "day (state_stale, joint_limit:2; commissioning 2.9-3.6 s); session ten's, same "
@@ -122,6 +161,12 @@ def test_experiment_1_over_hil_succeeds():
     assert r["aligned_order"] == ["red", "white", "green", "black"]
     assert r["fault"] is None and r["hil"]["service_faults"] == []
     assert r["hil"]["syncs"] > 500 and r["hil"]["frames"] > 100
+    # commissioning as the control process timed it: SDO with read-back, then enable
+    hil = r["hil"]
+    assert hil["configure_s"] > 0 and hil["activate_s"] > 0
+    assert hil["commissioning_s"] == pytest.approx(hil["configure_s"] + hil["activate_s"],
+                                                   abs=2e-3)
+    assert hil["service_start_s"] > hil["commissioning_s"]
     # SYNC cycles a drive left unanswered until the next: some on this link, not most
     # (counting ticks without a new TPDO gave three in four with SYNC every 4 ticks)
     assert 0 <= r["hil"]["late_device_cycles"] < 0.5 * 3 * r["hil"]["syncs"], r["hil"]

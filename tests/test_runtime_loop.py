@@ -3,11 +3,15 @@ the same ControlLoop the control process runs, ticked on the simulated clock."""
 
 import json
 import math
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from cellctl.config import REPO_ROOT
 from cellctl.control import TwoLevelController
 from cellctl.runtime.faults import ControlFault, Fault
 from cellctl.runtime.recorder import COLUMNS, FlightRecorder
@@ -182,3 +186,34 @@ def test_the_runtime_views_phase_names_follow_the_controllers():
     from cellctl.runtime.view import PHASES
 
     assert [PHASES[PHASE_CODE[p]] for p in Phase] == [p.value for p in Phase]
+
+
+_IO_THREADS_PROBE = """
+import os, sys, threading
+from cellctl.runtime.rt import prioritize_io_threads
+go = threading.Event()
+t = threading.Thread(target=go.wait, daemon=True)
+t.start()
+warnings = prioritize_io_threads(5, 1)
+tid = t.native_id
+print(os.sched_getscheduler(tid) == os.SCHED_FIFO, os.sched_getparam(tid).sched_priority,
+      str(sorted(os.sched_getaffinity(tid))).replace(" ", ""),
+      os.sched_getscheduler(0) == os.SCHED_FIFO,
+      warnings)
+go.set()
+"""
+
+
+@pytest.mark.skipif(os.geteuid() != 0 or (os.cpu_count() or 1) < 2,
+                    reason="SCHED_FIFO needs root, and moving off the loop's core two cores")
+def test_the_drivers_threads_run_fifo_off_the_loops_core_and_the_caller_is_left_alone():
+    """The control process' bus receivers (started when the drivers were configured)
+    get SCHED_FIFO and leave the loop's core; the loop's own thread is not touched."""
+    r = subprocess.run([sys.executable, "-c", _IO_THREADS_PROBE], capture_output=True,
+                       text=True, timeout=30, cwd=REPO_ROOT)
+    assert r.returncode == 0, r.stderr
+    off_loop = str(sorted(set(range(os.cpu_count() or 1)) - {1})).replace(" ", "")
+    fifo, prio, cpus, caller_fifo, _ = r.stdout.split(maxsplit=4)
+    assert (fifo, prio, caller_fifo) == ("True", "5", "False"), r.stdout
+    assert cpus == off_loop
+    assert r.stdout.strip().endswith("[]")

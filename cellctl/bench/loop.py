@@ -132,7 +132,8 @@ def run_hil(config_path: str | None = None, scenario: str = "exp1", seed: int = 
     config = str(config_path or hilrun.HIL_CONFIG)
     keys = ("late_hist", "compute_hist", "period_hist", "work_hist")
     with hilrun.hil_service(config, scenario, seed, lambda _line: None) as (
-            svc, commissioning_s, _world):
+            svc, start_s, _world):
+        commissioned = hilrun.commissioning(svc)
         tm = svc.ch.timing
         period_us = round(1e6 / svc.cfg.loop.rate_hz)
         h0 = {k: tm.field(k).copy() for k in keys}
@@ -153,7 +154,8 @@ def run_hil(config_path: str | None = None, scenario: str = "exp1", seed: int = 
         "ticks": {"python": int(h["late_hist"].sum()), "c": 0},
         "sched_fifo": {"python": py_fifo, "c": None},
         "cables_done": int(rec is not None and rec.outcome == "done"), "vision": "pipeline",
-        "hil": {"scenario": scenario, "seed": seed, "commissioning_s": round(commissioning_s, 3),
+        "hil": {"scenario": scenario, "seed": seed, **commissioned,
+                "service_start_s": round(start_s, 3),
                 "late_device_cycles": rec.late_device if rec else None,
                 "cable": rec.outcome if rec else None},
     }
@@ -170,7 +172,9 @@ def render(res: dict) -> str:
     if hil is not None:
         head = (f"loop bench over HIL: one {hil['scenario']} cable ({hil['cable']}), "
                 f"{res['duration_s']:.1f} s, {res['ticks']['python']} ticks; commissioning "
-                f"{hil['commissioning_s']:.2f} s; late drive cycles (SYNCs a drive left "
+                f"{hil['commissioning_s']:.2f} s (service start-up "
+                f"{hil['service_start_s']:.2f} s); "
+                f"late drive cycles (SYNCs a drive left "
                 f"unanswered until the next, counted per drive) {hil['late_device_cycles']}; "
                 f"no C loop "
                 f"over HIL (pausing the loop would stop the drives)")

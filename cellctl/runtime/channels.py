@@ -64,6 +64,10 @@ def state_layout(n_wires: int) -> Layout:
         ("compute_us", 1), ("late_1ms", 1), ("missed_in_row", 1), ("frames", 1),
         ("w", n_wires), ("a", n_wires), ("cmd_ack", 1), ("fault_code", 1), ("fault_arg", 1),
         ("fault_t", 1), ("fault_seq", 1), ("rt_fifo", 1), ("rt_locked", 1), ("rt_cpu", 1),
+        # the devices' commissioning in the control process (0 on the simulated cell):
+        # configure (SDO with read-back, PDO mapping) and activate (CiA 402 state machine
+        # to OPERATION ENABLED, first TPDOs in)
+        ("configure_s", 1), ("activate_s", 1),
     ])
 
 

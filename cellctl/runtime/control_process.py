@@ -36,7 +36,7 @@ from cellctl.runtime.channels import (
 from cellctl.runtime.faults import FAULT_CODE, Fault
 from cellctl.runtime.loop import PHASE_CODE, ControlLoop
 from cellctl.runtime.recorder import COLUMNS
-from cellctl.runtime.rt import Deadlines, make_realtime
+from cellctl.runtime.rt import Deadlines, loop_cpu, make_realtime, prioritize_io_threads
 from cellctl.runtime.supervision import Mode
 from cellctl.runtime.verdict import HomeVerdict
 from cellctl.runtime.wires import SharedWires
@@ -83,6 +83,7 @@ class ControlProcess:
         est = TipEstimator.from_config(cfg, self.n)
         self.wires = SharedWires(ch.vision, est)
         self.cell = None
+        self.configure_s = self.activate_s = 0.0   # the devices' commissioning
         if self.simulated:
             if abs(cfg.sim.timestep_s - self.period) > 1e-12:
                 raise ValueError(f"sim.timestep_s ({cfg.sim.timestep_s}) must equal the loop "
@@ -91,7 +92,9 @@ class ControlProcess:
             self.cell.load(0)   # an empty fixture would do; the arm needs a world to stand in
             self.loop: ControlLoop = build_sim_loop(cfg, self.ctrl, self.cell, self.wires)
         else:
+            t0 = time.perf_counter()
             self.loop = build_device_loop(cfg, self.ctrl, self.wires)
+            self.configure_s = time.perf_counter() - t0
         if self.simulated:
             self.loop.sup.hold_here(self._q())
         self.origin = time.monotonic()      # t = 0 of the devices' clock (not simulated)
@@ -399,11 +402,14 @@ class ControlProcess:
     # ---- the loop -----------------------------------------------------------------
     def run(self, rt_report) -> int:
         if not self.simulated:
+            t0 = time.perf_counter()
             for d in (self.loop.motion, self.loop.gripper):
                 d.activate()
+            self.activate_s = time.perf_counter() - t0
             self.loop.last_state = self.loop.motion.read(0.0)
             self.loop.sup.hold_here(self._q())
         st = self.ch.state
+        st.put(st.layout.offset("configure_s"), (self.configure_s, self.activate_s))
         st.put(st.layout.offset("rt_fifo"), (1.0 if rt_report.fifo else 0.0,
                                              1.0 if rt_report.memory_locked else 0.0,
                                              -1.0 if rt_report.cpu is None else rt_report.cpu))
@@ -465,6 +471,9 @@ class ControlProcess:
                     self.stop_flag = True
 
 
+GIL_SWITCH_S = 0.0002
+
+
 def make_driver(kind: str, choice, base_dir: str):
     """A driver from the config's `drivers.<kind>`; relative files are resolved against
     the config's folder for the drivers that take `base_dir`."""
@@ -515,6 +524,13 @@ def main(config_path: str | None, prefix: str, scenario: str, recipe: str | None
 
     signal.signal(signal.SIGTERM, on_term)
     rep = make_realtime(cfg.loop.sched_fifo_priority, cfg.loop.cpu, cfg.loop.cpu_dma_latency_us)
+    # A bus thread that has a burst of frames to take holds the interpreter until asked
+    # to let go, by default after 5 ms: the loop waking meanwhile would wait that long.
+    # Over HIL, 0.2 ms lowered the loop's wake-up lateness p99 in 3 of 3 paired runs
+    # (504/140/687 µs → 438/58/239 µs; `cellctl bench loop --hil`).
+    sys.setswitchinterval(GIL_SWITCH_S)
+    if cfg.loop.io_thread_priority > 0:
+        rep.warnings += prioritize_io_threads(cfg.loop.io_thread_priority, loop_cpu(cfg.loop.cpu))
     for w in rep.warnings:
         print(f"cellctl control: warning: {w}", file=sys.stderr, flush=True)
     try:

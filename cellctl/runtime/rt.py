@@ -17,6 +17,7 @@ import ctypes
 import ctypes.util
 import gc
 import os
+import threading
 import time
 from dataclasses import dataclass, field
 
@@ -122,6 +123,44 @@ class Deadlines:
             self.t0 += late
             self.reanchors += 1
         return late
+
+
+def prioritize_io_threads(priority: int, loop_cpu_: int) -> list[str]:
+    """Every thread of this process but the calling one (the loop's): SCHED_FIFO at
+    `priority` and off the loop's core. They are the drivers' bus receivers, started
+    when the drivers were configured, before the loop's own set-up (which, per thread,
+    they did not inherit): under the normal scheduler on a loaded core a TPDO waited
+    there for milliseconds (over HIL the joint state was 20-60 ms old). They only wake
+    on a frame, so above the detector they cannot starve it. Returns the warnings."""
+    others = set(range(os.cpu_count() or 1)) - {loop_cpu_}
+    return fifo_threads(priority, others or None, skip_caller=True,
+                        who="the drivers' bus threads")
+
+
+def fifo_threads(priority: int, cpus: set[int] | None, skip_caller: bool,
+                 who: str) -> list[str]:
+    """SCHED_FIFO at `priority` (and, if given, affinity to `cpus`) for this process'
+    threads — Linux schedules per thread, so a process' policy is set thread by thread;
+    threads they start later inherit it. Returns the warnings (refused: none changed
+    from there on)."""
+    me = threading.get_native_id()
+    try:
+        tids = [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError as e:
+        return [f"{who}: threads cannot be listed ({e})"]
+    for tid in tids:
+        if skip_caller and tid == me:
+            continue
+        try:
+            if cpus:
+                os.sched_setaffinity(tid, cpus)
+            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+        except ProcessLookupError:
+            continue                     # the thread ended meanwhile
+        except OSError as e:
+            return [f"{who}: SCHED_FIFO priority {priority} refused ({e}); their frames "
+                    "may wait behind other work"]
+    return []
 
 
 def loop_cpu(cpu: int | None) -> int:
