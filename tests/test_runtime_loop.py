@@ -217,3 +217,26 @@ def test_the_drivers_threads_run_fifo_off_the_loops_core_and_the_caller_is_left_
     assert (fifo, prio, caller_fifo) == ("True", "5", "False"), r.stdout
     assert cpus == off_loop
     assert r.stdout.strip().endswith("[]")
+
+
+def test_the_gripper_ring_interpolates_across_its_wrap_and_refuses_older_exposures():
+    """The vision process looks up where the gripper was at each frame's exposure in
+    the loop's ring of recent ticks: interpolated across the ring's wrap-around; an
+    exposure older than the ring is None (not the oldest point, which was off by the
+    gripper's speed times the difference), and the ring spans what a loaded host's
+    vision lag needs (a frame up to 89 ms late was measured over HIL)."""
+    from cellctl.runtime.channels import RING
+    from cellctl.runtime.vision_process import gripper_in_ring
+
+    assert RING >= 256
+    ring = np.zeros((8, 3))
+    # ticks 1..8 ms written at slots 5,6,7,0,1,2,3,4 (head = 4: the newest)
+    for k in range(8):
+        t = 0.001 * (k + 1)
+        ring[(5 + k) % 8] = (t, 100.0 + 1000.0 * t, 50.0)
+    x, y = gripper_in_ring(ring, 4, 0.0035)
+    assert x == pytest.approx(103.5) and y == pytest.approx(50.0)
+    assert gripper_in_ring(ring, 4, 0.0080) == pytest.approx((108.0, 50.0))
+    assert gripper_in_ring(ring, 4, 0.0095) == pytest.approx((108.0, 50.0))  # newest held
+    assert gripper_in_ring(ring, 4, 0.0005) is None                          # too old
+    assert gripper_in_ring(np.zeros((8, 3)), 0, 0.001) is None

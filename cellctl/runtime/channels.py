@@ -71,7 +71,13 @@ def state_layout(n_wires: int) -> Layout:
     ])
 
 
-RING = 64   # ticks of the gripper's image point kept for the vision process
+# Ticks of the gripper's image point kept for the vision process, which looks up where
+# the gripper was at each frame's exposure. Over HIL on a busy host a frame reached the
+# detector up to 89 ms after its exposure (median 22-39 ms); with 64 ticks kept, 4-22 %
+# of the frames were older than the ring and were given the oldest point instead, off
+# by the gripper's speed times the difference — the held wire's tip then looked far
+# from the jaws and the controller let a carried wire go as lost.
+RING = 512
 
 
 def world_layout(n_wires: int, points_per_wire: int) -> Layout:

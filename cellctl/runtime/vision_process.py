@@ -28,6 +28,17 @@ from cellctl.runtime.verdict import doubted_wires, off_groove_px
 from cellctl.vision.estimator import TipEstimator
 
 
+def gripper_in_ring(ring: np.ndarray, head: int, t: float) -> tuple[float, float] | None:
+    """The gripper's image point at t interpolated in the loop's ring of (t, x, y) rows,
+    `head` the newest; None when t is before the oldest row (the newest is held
+    beyond the newest row: the loop is ahead of every exposure)."""
+    r = ring[np.roll(np.arange(len(ring)), -(head + 1))]
+    r = r[r[:, 0] > 0]
+    if len(r) == 0 or t < r[0, 0] - 1e-9:
+        return None
+    return float(np.interp(t, r[:, 0], r[:, 1])), float(np.interp(t, r[:, 0], r[:, 2]))
+
+
 @dataclass
 class _PendingFrame:
     """A detected frame waiting out the camera's latency on the cell's clock."""
@@ -70,6 +81,7 @@ class VisionProcess:
         self._next_free = 0.0
         self.rng = np.random.default_rng(0)
         self.frames = 0
+        self.too_old = 0          # device frames exposed before the gripper ring's span
         self._wbuf = np.zeros(ch.world.layout.size)
         self._wversion = -1
         lay = ch.world.layout
@@ -211,17 +223,14 @@ class VisionProcess:
         self.detector = WireDetector.from_config(cfg, self.recipe)
         self._last_frame_id = -1
 
-    def _gripper_at(self, t: float) -> tuple[float, float]:
-        """The gripper's image point at time t, from the loop's ring of recent ticks."""
+    def _gripper_at(self, t: float) -> tuple[float, float] | None:
+        """The gripper's image point at time t, from the loop's ring of recent ticks;
+        None for a frame exposed before the ring's oldest tick."""
         ring = self._wv("ring").reshape(-1, 3)
-        head = int(self._wv("ring_head")[0])
-        order = np.roll(np.arange(len(ring)), -(head + 1))
-        r = ring[order]
-        r = r[r[:, 0] > 0]
-        if len(r) == 0:
+        if not (ring[:, 0] > 0).any():
             g = self._wv("gripper_px")
             return float(g[0]), float(g[1])
-        return (float(np.interp(t, r[:, 0], r[:, 1])), float(np.interp(t, r[:, 0], r[:, 2])))
+        return gripper_in_ring(ring, int(self._wv("ring_head")[0]), t)
 
     def _device_frame(self) -> None:
         """One frame of a real (or HIL) camera: stamped by the camera, mapped to the
@@ -237,7 +246,11 @@ class VisionProcess:
         predicted, _ = self.est.predict(t_cap)
         predicted = predicted_with_seated(predicted, self._wv("seated") > 0.5, self.grooves_px)
         held = int(self._wv("held")[0])
-        gx, gy = self._gripper_at(t_cap)
+        at = self._gripper_at(t_cap)
+        if at is None:
+            self.too_old += 1      # exposed before the ring's span: where the jaws were
+            return                 # is not known, and the frame is too old to steer by
+        gx, gy = at
         tips = self.detector.detect(frame.image, predicted=predicted, gripper_px=(gx, gy),
                                     held=None if held < 0 else held)
         self._conf = [t.confidence if t.visible else 0.0 for t in tips]
