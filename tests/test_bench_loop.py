@@ -25,9 +25,11 @@ def test_bench_loop_prints_both_loops_with_the_same_keys():
 
 
 @pytest.mark.xfail(strict=False, reason=(
-    "known open (issue 9): while the host steals CPU the loop over HIL stops early "
+    "known open (issue 9): while the host stole CPU the loop over HIL stopped early "
     "(382 ticks where more than 1000 are asked, session nine; 157 in session ten's "
-    "evening, with the HIL cable's own test failing the same way)"))
+    "evening). Since session fourteen's thread priorities it passed in every run (9 "
+    "runs on a host stealing 3-9 %); kept as a known failure until fresh machines "
+    "confirm it"))
 def test_bench_loop_over_hil_reports_the_service_loop_and_late_drive_cycles(root):
     """`bench loop --hil`: the loop of the service with the device drivers against the
     HIL server, over one exp1 cable; no C loop (it would stop the drives)."""

@@ -148,10 +148,11 @@ def test_the_emulated_devices_run_fifo_below_the_loop_and_the_renderer_does_not(
 
 
 @pytest.mark.xfail(strict=False, reason=(
-    "known open (issue 9): fails while the host steals CPU. Session nine's machine all "
-    "day (state_stale, joint_limit:2; commissioning 2.9-3.6 s); session ten's, same "
-    "machine: 6/6 in a quiet morning, 0/7 in the evening with 9-21 % stolen, the build "
-    "before the session 0/3 then too"))
+    "known open (issue 9): failed while the host stole CPU (sessions nine to thirteen: "
+    "state_stale, joint_limit:2). Since session fourteen (the bus threads and the "
+    "emulated devices at SCHED_FIFO, the gripper ring at 512 ticks) it passed 7/7 alone, "
+    "3/3 beside a CPU hog and in the whole suite on a host stealing 2-13 %; kept as a "
+    "known failure until fresh machines confirm it"))
 def test_experiment_1_over_hil_succeeds():
     """The paper's experiment 1 through the real cell's code path (canopen402, cia401,
     the shm camera, the control and vision processes) against the HIL server: every
