@@ -28,8 +28,14 @@ test: $(STAMP)
 # camera (python -m sim_backend serve), and the service on config/hil.yaml against it,
 # one cable (experiment 1); the server is stopped afterwards.
 hil: $(STAMP)
-	@$(PY) -m sim_backend serve --config config/hil.yaml --scenario exp1 & \
-	  srv=$$!; trap "kill $$srv 2>/dev/null" EXIT; sleep 3; \
+	@mkdir -p cellctl-data; rm -f cellctl-data/hil-server.log; \
+	  $(PY) -m sim_backend serve --config config/hil.yaml --scenario exp1 \
+	    > cellctl-data/hil-server.log & \
+	  srv=$$!; trap "kill $$srv 2>/dev/null" EXIT; \
+	  for i in $$(seq 300); do grep -q hil_ready cellctl-data/hil-server.log && break; \
+	    kill -0 $$srv 2>/dev/null || { echo "make hil: the HIL server exited"; exit 1; }; \
+	    sleep 0.1; done; \
+	  grep -q hil_ready cellctl-data/hil-server.log || { echo "make hil: no hil_ready in 30 s"; exit 1; }; \
 	  $(VENV)/bin/cellctl run --config config/hil.yaml --cables 1 --first-seed 0
 
 # The hardware-in-the-loop tests alone (they are part of `make test` too): commissioning

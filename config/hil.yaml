@@ -58,6 +58,12 @@ api:
   host: 127.0.0.1
   port: 8080
 
+# No soldering machine on the HIL bench: the service answers for it after 0.1 s, so a
+# cable `cellctl run` produces leaves the cell (unset, the cable waits for a machine's
+# REST call and ends in cycle_timeout). On the real cell leave this out.
+production:
+  simulated_solder_s: 0.1
+
 zenoh:
   mode: peer
   listen: ["tcp/127.0.0.1:7447"]
