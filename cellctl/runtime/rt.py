@@ -125,14 +125,16 @@ class Deadlines:
         return late
 
 
-def prioritize_io_threads(priority: int, loop_cpu_: int) -> list[str]:
+def prioritize_io_threads(priority: int, loop_core: int) -> list[str]:
     """Every thread of this process but the calling one (the loop's): SCHED_FIFO at
     `priority` and off the loop's core. They are the drivers' bus receivers, started
     when the drivers were configured, before the loop's own set-up (which, per thread,
     they did not inherit): under the normal scheduler on a loaded core a TPDO waited
-    there for milliseconds (over HIL the joint state was 20-60 ms old). They only wake
-    on a frame, so above the detector they cannot starve it. Returns the warnings."""
-    others = set(range(os.cpu_count() or 1)) - {loop_cpu_}
+    there for milliseconds (over HIL the joint state was 20-60 ms old). They wake per
+    frame and take tens of µs each, so at a few thousand frames a second they leave the
+    detector its core (a babbling device could not: docs/runtime.md). Returns the
+    warnings."""
+    others = set(range(os.cpu_count() or 1)) - {loop_core}
     return fifo_threads(priority, others or None, skip_caller=True,
                         who="the drivers' bus threads")
 
