@@ -9,6 +9,7 @@ import subprocess
 import sys
 
 import pytest
+from hostload import STEAL_LIMIT, StolenCpu
 
 
 @pytest.mark.skipif(shutil.which("cc") is None, reason="no C compiler (cc)")
@@ -24,21 +25,29 @@ def test_bench_loop_prints_both_loops_with_the_same_keys():
     assert d["compute_us"]["median"] is not None
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "known open (issue 9): while the host stole CPU the loop over HIL stopped early "
-    "(382 ticks where more than 1000 are asked, session nine; 157 in session ten's "
-    "evening). Since session fourteen's thread priorities it passed in every run (9 "
-    "runs on a host stealing 3-9 %); kept as a known failure until fresh machines "
-    "confirm it"))
 def test_bench_loop_over_hil_reports_the_service_loop_and_late_drive_cycles(root):
     """`bench loop --hil`: the loop of the service with the device drivers against the
-    HIL server, over one exp1 cable; no C loop (it would stop the drives)."""
-    r = subprocess.run([sys.executable, "-m", "cellctl.cli", "bench", "loop", "--hil",
-                        "--json"], capture_output=True, text=True, timeout=180, cwd=root)
+    HIL server, over one exp1 cable; no C loop (it would stop the drives). A known
+    failure until session fourteen while the host stole CPU (the loop over HIL stopped
+    early: 382 ticks where more than 1000 are asked); now only if the host stole
+    STEAL_LIMIT or more meanwhile."""
+    with StolenCpu() as stolen:
+        r = subprocess.run([sys.executable, "-m", "cellctl.cli", "bench", "loop", "--hil",
+                            "--json"], capture_output=True, text=True, timeout=180, cwd=root)
+    try:
+        _hil_bench_as_specified(r)
+    except AssertionError:
+        if stolen.fraction >= STEAL_LIMIT:
+            pytest.xfail(f"the host stole {stolen.fraction:.0%} of the CPU (issue 9)")
+        raise
+
+
+def _hil_bench_as_specified(r) -> None:
     assert r.returncode == 0, r.stderr[-1500:]
     d = json.loads(r.stdout)
     assert d["bench"] == "loop" and d["c"] is None and d["ticks"]["python"] > 1000
     assert {"p50_us", "p99_us", "late"} <= set(d["python"])
     hil = d["hil"]
     assert hil["scenario"] == "exp1" and hil["commissioning_s"] > 0
+    assert hil["service_start_s"] > hil["commissioning_s"]
     assert isinstance(hil["late_device_cycles"], int) and hil["cable"] is not None

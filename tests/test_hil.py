@@ -14,6 +14,8 @@ import pytest
 
 pytest.importorskip("can_remote")
 
+from hostload import STEAL_LIMIT, StolenCpu
+
 from cellctl import hilrun
 from cellctl.config import load_config
 from cellctl.netutil import free_port
@@ -147,17 +149,26 @@ def test_the_emulated_devices_run_fifo_below_the_loop_and_the_renderer_does_not(
         server.wait(10)
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "known open (issue 9): failed while the host stole CPU (sessions nine to thirteen: "
-    "state_stale, joint_limit:2). Since session fourteen (the bus threads and the "
-    "emulated devices at SCHED_FIFO, the gripper ring at 512 ticks) it passed 7/7 alone, "
-    "3/3 beside a CPU hog and in the whole suite on a host stealing 2-13 %; kept as a "
-    "known failure until fresh machines confirm it"))
 def test_experiment_1_over_hil_succeeds():
     """The paper's experiment 1 through the real cell's code path (canopen402, cia401,
     the shm camera, the control and vision processes) against the HIL server: every
-    wire seated in R-W-G-B order, no fault, and the link's late cycles counted."""
-    r = hilrun.run("exp1", 0)
+    wire seated in R-W-G-B order, no fault, and the link's late cycles counted.
+
+    Until session fourteen a known failure whenever the host stole CPU (state_stale,
+    joint_limit:2); with the bus threads and the emulated devices at SCHED_FIFO and the
+    gripper ring at 512 ticks it passed every run on hosts stealing up to 13 %. It is
+    reported as a known failure only if the host stole STEAL_LIMIT or more meanwhile."""
+    with StolenCpu() as stolen:
+        r = hilrun.run("exp1", 0)
+    try:
+        _experiment_1_as_specified(r)
+    except AssertionError:
+        if stolen.fraction >= STEAL_LIMIT:
+            pytest.xfail(f"the host stole {stolen.fraction:.0%} of the CPU (issue 9)")
+        raise
+
+
+def _experiment_1_as_specified(r: dict) -> None:
     assert r["success"], (r["fault"], r["hil"])
     assert r["aligned_order"] == ["red", "white", "green", "black"]
     assert r["fault"] is None and r["hil"]["service_faults"] == []
