@@ -411,12 +411,20 @@ class CellConfig(_Strict):
     source_dir: str = Field(default=".", exclude=True)
 
     @model_validator(mode="after")
-    def _telemetry_below_the_loop(self) -> CellConfig:
-        loop, tel = self.loop.sched_fifo_priority, self.zenoh.sched_fifo_priority
-        if loop > 0 and tel >= loop:
-            raise ValueError(f"zenoh.sched_fifo_priority ({tel}) must be below "
-                             f"loop.sched_fifo_priority ({loop}): telemetry must never "
-                             "delay a control tick")
+    def _priorities_below_the_loop(self) -> CellConfig:
+        """Every other real-time thread below the loop: telemetry must never delay a
+        tick; the drivers' bus threads and the emulated devices answer to it."""
+        loop = self.loop.sched_fifo_priority
+        others = (("zenoh.sched_fifo_priority", self.zenoh.sched_fifo_priority,
+                   "telemetry must never delay a control tick"),
+                  ("loop.io_thread_priority", self.loop.io_thread_priority,
+                   "the drivers' bus threads serve the loop"),
+                  ("hil.sched_fifo_priority", self.hil.sched_fifo_priority,
+                   "the emulated devices must not preempt the loop they serve"))
+        for name, prio, why in others:
+            if loop > 0 and prio >= loop:
+                raise ValueError(f"{name} ({prio}) must be below loop.sched_fifo_priority "
+                                 f"({loop}): {why}")
         return self
 
     def recipe_path(self, name: str | None = None) -> Path:

@@ -141,6 +141,10 @@ def _cfg_with(tmp_path, root, base, *edits, recipe=None):
      "wires.2.groove_px (green)"),
     ([("multicast_scouting: false", "multicast_scouting: false\n  sched_fifo_priority: 80")],
      None, "zenoh.sched_fifo_priority (80) must be below loop.sched_fifo_priority (80)"),
+    ([("rate_hz: 1000", "rate_hz: 1000\n  io_thread_priority: 85")],
+     None, "loop.io_thread_priority (85) must be below loop.sched_fifo_priority (80)"),
+    ([("rate_hz: 1000", "rate_hz: 1000\n  sched_fifo_priority: 55\n  io_thread_priority: 30")],
+     None, "hil.sched_fifo_priority (60) must be below loop.sched_fifo_priority (55)"),
 ])
 def test_cross_field_problems_are_named(tmp_path, root, base, edits, recipe, says):
     with pytest.raises(ConfigError) as e:
