@@ -104,6 +104,7 @@ class MotionFault(enum.IntFlag):
     FOLLOWING_ERROR = 32     # the drive's own following-error or overload trip
     EMERGENCY = 64           # an EMCY that the drive did not follow with FAULT
     DISABLED = 128           # a drive left OPERATION ENABLED by itself (STO, say)
+    BAD_FRAME = 256          # a cyclic frame unlike its commissioned mapping (its length)
 
 
 @dataclass(slots=True)

@@ -152,6 +152,11 @@ def _parse_od_key(where: str, key) -> tuple[int, int]:
                                 "(e.g. 0x6072 or 0x1016:1)") from None
 
 
+# The cyclic frames' lengths, from the mapping commissioned (_map_pdos)
+TPDO1_BYTES = 8      # statusword 16 + position 32 + actual torque 16 bits
+TPDO2_BYTES = 4      # velocity 32 bits
+
+
 class _DriveLink:
     """The bus side of one drive: its newest TPDO values, heartbeat and EMCYs, stored
     by the bus listener thread (one tuple assignment each: no lock needed)."""
@@ -165,16 +170,29 @@ class _DriveLink:
         self.emcy_count = 0
         self.rx1 = 0
         self.late_cycles = 0      # SYNC cycles this drive left unanswered (_count_late)
+        self.bad_frames = 0       # TPDOs of another length than their mapping's
+        self.bad_frame: str | None = None   # the last one, for a person
 
     def on_tpdo1(self, can_id, data, timestamp) -> None:
-        if len(data) >= 8:
-            sw, pos, tq = struct.unpack_from("<Hih", data)
-            self.tpdo1 = (time.monotonic(), sw, pos, tq)
-            self.rx1 += 1
+        if len(data) != TPDO1_BYTES:
+            self._bad(can_id, data, TPDO1_BYTES)
+            return
+        sw, pos, tq = struct.unpack_from("<Hih", data)
+        self.tpdo1 = (time.monotonic(), sw, pos, tq)
+        self.rx1 += 1
 
     def on_tpdo2(self, can_id, data, timestamp) -> None:
-        if len(data) >= 4:
-            self.tpdo2 = (time.monotonic(), struct.unpack_from("<i", data)[0])
+        if len(data) != TPDO2_BYTES:
+            self._bad(can_id, data, TPDO2_BYTES)
+            return
+        self.tpdo2 = (time.monotonic(), struct.unpack_from("<i", data)[0])
+
+    def _bad(self, can_id: int, data, want: int) -> None:
+        """A TPDO whose length is not the mapping's: its values cannot be read as
+        commissioned, so none are taken, and `read` reports BAD_FRAME."""
+        self.bad_frames += 1
+        self.bad_frame = (f"node {self.axis.node_id}: frame 0x{can_id:03X} of {len(data)} "
+                          f"bytes where its commissioned mapping gives {want}")
 
     def on_heartbeat(self, can_id, data, timestamp) -> None:
         if data:
@@ -351,8 +369,9 @@ class Canopen402(MotionDriver):
             if time.monotonic() - t0 > timeout_s:
                 silent = [ln.axis.node_id for ln in self.links
                           if ln.tpdo1 is None or ln.tpdo2 is None]
+                bad = "".join(f"; {b}" for b in self.bad_frames)
                 raise DriverConfigError(f"canopen402: node(s) {silent} send no TPDO on SYNC "
-                                        f"within {timeout_s} s")
+                                        f"within {timeout_s} s{bad}")
             self._send_all(self._cw, zero=True)
             self._send_master_heartbeat(time.monotonic())
             time.sleep(0.002)
@@ -470,6 +489,8 @@ class Canopen402(MotionDriver):
         active = self.state.value == "active"
         for i, link in enumerate(self.links):
             p1, p2, hb = link.tpdo1, link.tpdo2, link.hb
+            if link.bad_frames:
+                flags |= MotionFault.BAD_FRAME
             if p1 is None:
                 flags |= MotionFault.STATE_STALE
                 continue
@@ -504,7 +525,7 @@ class Canopen402(MotionDriver):
         s.faults = flags
         if active and flags & (MotionFault.DRIVE_FAULT | MotionFault.HEARTBEAT_LOST
                                | MotionFault.BUS_ERROR | MotionFault.EMERGENCY
-                               | MotionFault.DISABLED) and not self.tripped:
+                               | MotionFault.DISABLED | MotionFault.BAD_FRAME) and not self.tripped:
             # quick stop on every drive from now on (write sends it), then torque off
             self.tripped = flags
         return s
@@ -520,6 +541,11 @@ class Canopen402(MotionDriver):
         one drive late alone is that drive or its wiring, all of them together the
         master's host or the bus."""
         return {link.axis.node_id: link.late_cycles for link in self.links}
+
+    @property
+    def bad_frames(self) -> list[str]:
+        """The last frame of unexpected length per drive that met one, for a person."""
+        return [link.bad_frame for link in self.links if link.bad_frame is not None]
 
     @property
     def commissioned(self) -> dict[int, dict[str, int]]:

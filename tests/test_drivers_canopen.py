@@ -229,6 +229,44 @@ def cycle_free(cell, n=5):
     assert all(t == 0.0 for t in cell.plant.tau)
 
 
+def test_a_tpdo_of_the_wrong_length_is_named_not_read_and_stops_every_drive(cell):
+    """A frame on a drive's TPDO COB-ID unlike its commissioned mapping (another device
+    there, or the mapping changed behind our back): its bytes are not taken as the
+    drive's state, the fault names it (bad_frame, before the state goes stale), and
+    every drive is stopped."""
+    m = master(cell)
+    m.configure()
+    m.activate()
+    try:
+        s = cycle(m, 20, tau=(1.0, 1.0, 10.0))
+        q_before = s.q[1]
+        # six bytes where statusword + position + torque are eight: all 0xFF, which
+        # read as the old layout would be a FAULT statusword and position -1
+        cell.net.bus.send(can.Message(arbitration_id=0x182, data=b"\xff" * 6,
+                                      is_extended_id=False))
+        s = until_fault(m, MotionFault.BAD_FRAME)
+        assert s.faults & MotionFault.BAD_FRAME
+        assert not s.faults & MotionFault.DRIVE_FAULT        # the bytes were not read
+        assert abs(s.q[1] - q_before) < 0.05
+        assert m.bad_frames == ["node 2: frame 0x182 of 6 bytes where its commissioned "
+                                "mapping gives 8"]
+        stopped_on_drive_side(cell, m)
+    finally:
+        m.cleanup()
+
+
+def test_the_supervisor_names_a_bad_frame_before_a_stale_state():
+    from cellctl.config import load_config
+    from cellctl.model.scara import ScaraArm
+    from cellctl.runtime.supervision import Supervisor
+    from drivers.base import JointState
+
+    cfg = load_config(None)
+    sup = Supervisor(cfg, ScaraArm.from_config(cfg.robot))
+    f = sup.check_state(0.0, JointState(faults=MotionFault.BAD_FRAME | MotionFault.STATE_STALE))
+    assert f.name == "bad_frame" and "length" in f.meaning
+
+
 def test_heartbeat_lost_is_named_and_stops_the_others(cell):
     m = master(cell)
     m.configure()

@@ -28,6 +28,8 @@ CELL_FAULTS: dict[str, str] = {
     "following_error": "a drive tripped on following error or overload",
     "emergency": "a drive sent an emergency message",
     "drive_disabled": "a drive left operation enabled by itself (STO?)",
+    "bad_frame": ("a drive's cyclic frame did not have the length of the PDO mapping "
+                  "commissioned (another device on its COB-ID, or its mapping changed)"),
     "nonfinite_state": "a joint position or velocity was NaN or infinite",
     "nonfinite_torque": "the controller computed a NaN or infinite torque",
     "nonfinite_vision": "a wire estimate marked valid was NaN or infinite",

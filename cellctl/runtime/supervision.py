@@ -29,6 +29,8 @@ _FLAG_FAULTS: tuple[tuple[MotionFault, str], ...] = (
     (MotionFault.DRIVE_FAULT, "drive_fault"),
     (MotionFault.HEARTBEAT_LOST, "heartbeat_lost"),
     (MotionFault.BUS_ERROR, "bus_error"),
+    # before state_stale: a drive whose frames are all of the wrong length is stale too
+    (MotionFault.BAD_FRAME, "bad_frame"),
     (MotionFault.STATE_STALE, "state_stale"),
     (MotionFault.JOINT_LIMIT, "joint_limit"),
     (MotionFault.FOLLOWING_ERROR, "following_error"),
