@@ -284,3 +284,29 @@ def test_a_wire_found_off_its_groove_inside_its_region_is_the_target_not_home(cf
     assert targets[-1] == 2
     assert out.a[2] == 1.0
     assert np.allclose(out.x_o, wires[2], atol=0.5)    # x_o on it, not blended
+
+
+def test_a_carry_that_does_not_move_lets_the_wire_go_to_grasp_it_again(ctrl, cfg):
+    """The jaws shut on Red and the arm blocked (it does not move whatever the torque):
+    after `stall_s` at rest far from x_o the wire is let go as a lost grip and grasped
+    again, not pushed at the torque limit until the cable's timeout (unseen cables 69935
+    and 69946 in the service: 15 s at 12 N·m, the arm still)."""
+    g = cfg.controller.grip
+    assert g.stall_s > 0
+    ctrl.reset()
+    wires = ctrl.grooves_px + 100.0
+    q = ctrl.robot.q_at_pixel(wires[0], 0.002)        # on Red's tip, and stuck there
+    t, out, closed, t_grasped = 0.0, None, False, None
+    while t < 1.0 + g.stall_s + 0.5:
+        out = ctrl.step(t, q, np.zeros(3), wires, closed)
+        if out.phase is Phase.CLOSE or out.phase is Phase.MANIPULATE:
+            closed = True
+        if out.event == (Decision.GRASPED, 0):
+            t_grasped = t
+        if out.event is not None and out.event[0] is Decision.LOST_GRIP:
+            break
+        t += 0.001
+    assert t_grasped is not None
+    assert out.event == (Decision.LOST_GRIP, 0) and out.phase is Phase.RECOVER
+    assert t - t_grasped == pytest.approx(g.stall_s, abs=0.01)
+    assert np.linalg.norm(out.x_o - out.x) > g.stall_px   # eq. (8) still wanted it moved

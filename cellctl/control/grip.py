@@ -32,6 +32,7 @@ class GripSequencer:
         self.seat_r2 = cfg.seat_tol_px ** 2
         self.check_r2 = cfg.seat_check_px ** 2 if cfg.seat_check_px > 0 else math.inf
         self.occl_r2 = cfg.occlusion_radius_px ** 2
+        self.stall_r2 = cfg.stall_px ** 2
         self.grip_ok = [False] * n_wires
         self.hold = [False] * n_wires
         self.defer = [False] * n_wires
@@ -49,6 +50,7 @@ class GripSequencer:
         self.seen = [False] * self.n
         self.all_seen = False
         self.lost_since: float | None = None
+        self.stalled_since: float | None = None   # MANIPULATE at rest far from x_o, since
         self.wait_since: float | None = None   # WAIT for a target never seen, since
         # a wire held behind its tip: lost when its tip is farther than this from the
         # jaws (set by the controller at the grasp; 0: eq. (3) alone decides)
@@ -80,6 +82,7 @@ class GripSequencer:
         for j in range(self.n):
             self.defer[j] = False
         self.lost_since = None
+        self.stalled_since = None
         self.realign_since = None
         self.phase = phase
         self.t_mark = t
@@ -214,7 +217,7 @@ class GripSequencer:
             self.lost_track[i] = False
             self.switches += 1
             self.phase = Phase.MANIPULATE
-            self.lost_since = None
+            self.lost_since = self.stalled_since = None
             return (Decision.GRASPED, i)
         if t - self.t_mark > 10.0 * cfg.close_time_s + 0.2:
             # The gripper never reported closed: open and try again.
@@ -238,15 +241,11 @@ class GripSequencer:
             if self.lost_since is None:
                 self.lost_since = t
             elif t - self.lost_since >= cfg.lost_window_s:
-                self._let_go(t, Phase.RECOVER)
-                self.losses[i] += 1
-                if self.losses[i] > cfg.max_regrasps:
-                    # The wire keeps slipping (out of reach, damaged, caught): stop
-                    # rather than loop; the supervisor reports it to the operator.
-                    self.fault = f"regrasp_limit:{i}"
-                return (Decision.LOST_GRIP, i)
+                return self._lost(t, i)
         else:
             self.lost_since = None
+        if self._blocked(t, x, y, st, at_rest):
+            return self._lost(t, i)
         gx, gy = grooves[i]
         ex, ey = wx - gx, wy - gy
         if ex * ex + ey * ey <= self.seat_r2 and at_rest:
@@ -254,6 +253,31 @@ class GripSequencer:
             self.phase = Phase.RELEASE
             self.t_mark = t
         return event
+
+    def _lost(self, t: float, i: int) -> tuple:
+        """Let the held wire go to grasp it again; too many times is the cable's fault."""
+        self._let_go(t, Phase.RECOVER)
+        self.losses[i] += 1
+        if self.losses[i] > self.cfg.max_regrasps:
+            # The wire keeps slipping (out of reach, damaged, caught): stop rather than
+            # loop; the supervisor reports it to the operator.
+            self.fault = f"regrasp_limit:{i}"
+        return (Decision.LOST_GRIP, i)
+
+    def _blocked(self, t: float, x: float, y: float, st: CompositeState,
+                 at_rest: bool) -> bool:
+        """The carry has stopped short: the jaws at rest, farther than `stall_px` from
+        x_o, for `stall_s`. In the service unseen cables 69935 and 69946 were carried
+        against something for 15 s at the shoulder's torque limit (12 N·m), the arm
+        still to four digits, until the cable's timeout."""
+        limit = self.cfg.stall_s
+        dx, dy = st.x_o[0] - x, st.x_o[1] - y
+        if limit <= 0.0 or not at_rest or dx * dx + dy * dy <= self.stall_r2:
+            self.stalled_since = None
+            return False
+        if self.stalled_since is None:
+            self.stalled_since = t
+        return t - self.stalled_since >= limit
 
     def _out_of_reach(self, x: float, y: float, wx: float, wy: float) -> bool:
         r = self.reach_px
