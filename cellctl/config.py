@@ -154,11 +154,10 @@ class GripperLogicConfig(_Strict):
     # fault `unseen:i` after waiting this long for it, rather than the cable's timeout
     # (0: no limit)
     unseen_limit_s: NonNegFloat = 5.0
-    # a carry that does not move: the jaws at rest (rest_speed_px_s) farther than
-    # stall_px from where eq. (8) sends them (x_o) for stall_s — the arm blocked, pushing
-    # at its torque limit (the held wire pulled taut from the sheath, say) — lets the
-    # wire go to grasp it again, a lost grip; before, the cell pushed until the cable's
-    # timeout (0: no limit)
+    # a carry that does not get on — for stall_s the jaws farther than stall_px from
+    # where eq. (8) sends them (x_o) and no nearer, or the torque at its limit on some
+    # axis all that time: the arm blocked — lets the wire go to grasp it again, a lost
+    # grip; before, the cell pushed until the cable's timeout (0: no limit)
     stall_s: NonNegFloat = 1.0
     stall_px: PositiveFloat = 30.0
     # a seated wire whose groove lies this near the gripper may be hidden by it or by the

@@ -310,3 +310,28 @@ def test_a_carry_that_does_not_move_lets_the_wire_go_to_grasp_it_again(ctrl, cfg
     assert out.event == (Decision.LOST_GRIP, 0) and out.phase is Phase.RECOVER
     assert t - t_grasped == pytest.approx(g.stall_s, abs=0.01)
     assert np.linalg.norm(out.x_o - out.x) > g.stall_px   # eq. (8) still wanted it moved
+
+
+def test_a_carry_pushing_at_the_torque_limit_lets_the_wire_go(cfg):
+    """The other half of the stall check: near x_o (within `stall_px`) but with the
+    torque clipped at its limit all along (unseen cable 69942 in the service: the arm
+    still 10 px from x_o, the shoulder at 12 N·m). Here every torque is clipped and the
+    distance criterion is out of play."""
+    grip = cfg.controller.grip.model_copy(update={"stall_px": 1e6})
+    c2 = cfg.model_copy(update={
+        "controller": cfg.controller.model_copy(update={"grip": grip}),
+        "robot": cfg.robot.model_copy(update={"tau_max": [1e-3, 1e-3, 1e-3]})})
+    ctrl = TwoLevelController.from_config(c2)
+    wires = ctrl.grooves_px + 100.0
+    q = ctrl.robot.q_at_pixel(wires[0], 0.002)
+    t, out, closed, t_grasped = 0.0, None, False, None
+    while t < 1.0 + c2.controller.grip.stall_s + 0.5:
+        out = ctrl.step(t, q, np.zeros(3), wires, closed)
+        closed = closed or out.phase in (Phase.CLOSE, Phase.MANIPULATE)
+        if out.event == (Decision.GRASPED, 0):
+            t_grasped = t
+        if out.event is not None and out.event[0] is Decision.LOST_GRIP:
+            break
+        t += 0.001
+    assert t_grasped is not None and out.event == (Decision.LOST_GRIP, 0)
+    assert t - t_grasped == pytest.approx(c2.controller.grip.stall_s, abs=0.01)

@@ -218,6 +218,7 @@ class TwoLevelController:
         self._any_blocked = False
         self._frozen = False
         self._freeze_at = (0.0, 0.0)
+        self._pushing = False        # the last tick's torque was clipped on some axis
         self._block_tick = 0
         self._block_target: int | None = -1
         self._block_version = 0
@@ -276,7 +277,7 @@ class TwoLevelController:
         hx, hy = u - self._home[0], v - self._home[1]
         event = seq.update(t, u, v, math.sqrt(ud * ud + vd * vd), target, self._wire_pos,
                            self._grooves, self._known, st, gripper_closed,
-                           hx * hx + hy * hy, approach)
+                           hx * hx + hy * hy, approach, self._pushing)
         self._filter_xo_accel(dt, xdo0, xdo1)
         if seq.fault is not None:
             self._fault = seq.fault
@@ -287,6 +288,8 @@ class TwoLevelController:
         if tau is None:
             self._fault = "nonfinite_torque"
             return self._faulted(out, t)
+        # an axis at its limit this tick: the sequencer's stall check sees it next tick
+        self._pushing = tau[0] != r[0] or tau[1] != r[1] or tau[2] != r[2]
         out.tau_nm = tau
         out._sliding = r
         out.grip = seq.grip

@@ -23,6 +23,8 @@ from cellctl.config import GripperLogicConfig
 from cellctl.control.composite import CompositeState
 from cellctl.control.phases import Decision, Phase
 
+STALL_PROGRESS_PX = 2.0   # nearer to x_o by this much: the carry still moves (_blocked)
+
 
 class GripSequencer:
     def __init__(self, n_wires: int, cfg: GripperLogicConfig):
@@ -50,7 +52,11 @@ class GripSequencer:
         self.seen = [False] * self.n
         self.all_seen = False
         self.lost_since: float | None = None
-        self.stalled_since: float | None = None   # MANIPULATE at rest far from x_o, since
+        # MANIPULATE: far from x_o without getting nearer (since, and how far then), and
+        # the torque at its limit, since (_blocked)
+        self.stalled_since: float | None = None
+        self.stall_ref: float | None = None
+        self.pushing_since: float | None = None
         self.wait_since: float | None = None   # WAIT for a target never seen, since
         # a wire held behind its tip: lost when its tip is farther than this from the
         # jaws (set by the controller at the grasp; 0: eq. (3) alone decides)
@@ -82,7 +88,7 @@ class GripSequencer:
         for j in range(self.n):
             self.defer[j] = False
         self.lost_since = None
-        self.stalled_since = None
+        self.stalled_since = self.stall_ref = self.pushing_since = None
         self.realign_since = None
         self.phase = phase
         self.t_mark = t
@@ -164,10 +170,11 @@ class GripSequencer:
 
     def update(self, t: float, x: float, y: float, speed: float, target: int | None,
                wires: list, grooves: list, known: list, st: CompositeState,
-               gripper_closed: bool, home_dist2: float, approach: list | None = None
-               ) -> tuple | None:
+               gripper_closed: bool, home_dist2: float, approach: list | None = None,
+               pushing: bool = False) -> tuple | None:
         """Advance one step; returns a (Decision, wire) the step made, or None.
-        `wires`: the tips; `approach`: where each is grasped (None: at the tip).
+        `wires`: the tips; `approach`: where each is grasped (None: at the tip);
+        `pushing`: the last tick's torque was at its limit on some axis.
 
         First the bookkeeping every phase shares (wires seen for the first time, seated
         wires that escaped), then the phase's own step."""
@@ -186,7 +193,8 @@ class GripSequencer:
         if ph is Phase.CLOSE:
             return self._closing(t, target, gripper_closed, event)
         if ph is Phase.MANIPULATE:
-            return self._manipulating(t, x, y, target, wires, grooves, st, at_rest, event)
+            return self._manipulating(t, x, y, target, wires, grooves, st, at_rest, pushing,
+                                      event)
         if ph is Phase.RELEASE:
             return self._releasing(t, gripper_closed, event)
         if ph is Phase.RECOVER and not self._recovered(t, gripper_closed):
@@ -217,7 +225,7 @@ class GripSequencer:
             self.lost_track[i] = False
             self.switches += 1
             self.phase = Phase.MANIPULATE
-            self.lost_since = self.stalled_since = None
+            self.lost_since = self.stalled_since = self.stall_ref = self.pushing_since = None
             return (Decision.GRASPED, i)
         if t - self.t_mark > 10.0 * cfg.close_time_s + 0.2:
             # The gripper never reported closed: open and try again.
@@ -226,8 +234,8 @@ class GripSequencer:
         return event
 
     def _manipulating(self, t: float, x: float, y: float, target: int | None, wires: list,
-                      grooves: list, st: CompositeState, at_rest: bool, event: tuple | None
-                      ) -> tuple | None:
+                      grooves: list, st: CompositeState, at_rest: bool, pushing: bool,
+                      event: tuple | None) -> tuple | None:
         """MANIPULATE: the held wire is carried to its groove; lost, outranked or there."""
         cfg, i = self.cfg, self.held
         if self._outranked(t, target):
@@ -244,7 +252,7 @@ class GripSequencer:
                 return self._lost(t, i)
         else:
             self.lost_since = None
-        if self._blocked(t, x, y, st, at_rest):
+        if self._blocked(t, x, y, st, pushing):
             return self._lost(t, i)
         gx, gy = grooves[i]
         ex, ey = wx - gx, wy - gy
@@ -265,19 +273,27 @@ class GripSequencer:
         return (Decision.LOST_GRIP, i)
 
     def _blocked(self, t: float, x: float, y: float, st: CompositeState,
-                 at_rest: bool) -> bool:
-        """The carry has stopped short: the jaws at rest, farther than `stall_px` from
-        x_o, for `stall_s`. In the service unseen cables 69935 and 69946 were carried
-        against something for 15 s at the shoulder's torque limit (12 N·m), the arm
-        still to four digits, until the cable's timeout."""
+                 pushing: bool) -> bool:
+        """The carry has stopped short, for `stall_s`: the jaws farther than `stall_px`
+        from x_o and no nearer by STALL_PROGRESS_PX since, or the torque at its limit on
+        some axis all that time. In the service unseen cables 69935, 69942 and 69946
+        were carried against something for 15 s, the shoulder at its limit (12 N·m),
+        the arm still or shaking in place 90 px from x_o or 10 px, until the cable's
+        timeout."""
         limit = self.cfg.stall_s
-        dx, dy = st.x_o[0] - x, st.x_o[1] - y
-        if limit <= 0.0 or not at_rest or dx * dx + dy * dy <= self.stall_r2:
-            self.stalled_since = None
+        if limit <= 0.0:
             return False
-        if self.stalled_since is None:
-            self.stalled_since = t
-        return t - self.stalled_since >= limit
+        d = math.hypot(st.x_o[0] - x, st.x_o[1] - y)
+        if d <= self.cfg.stall_px:
+            self.stalled_since = self.stall_ref = None
+        elif self.stall_ref is None or d < self.stall_ref - STALL_PROGRESS_PX:
+            self.stalled_since, self.stall_ref = t, d        # far, but getting nearer
+        if not pushing:
+            self.pushing_since = None
+        elif self.pushing_since is None:
+            self.pushing_since = t
+        return ((self.stalled_since is not None and t - self.stalled_since >= limit)
+                or (self.pushing_since is not None and t - self.pushing_since >= limit))
 
     def _out_of_reach(self, x: float, y: float, wx: float, wy: float) -> bool:
         r = self.reach_px
