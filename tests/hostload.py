@@ -39,3 +39,16 @@ class StolenCpu:
         end = _cpu_times()
         if self._start is not None and end is not None and end[1] > self._start[1]:
             self.fraction = (end[0] - self._start[0]) / (end[1] - self._start[1])
+
+
+def known_if_stolen(stolen: StolenCpu, check, *args) -> None:
+    """Run `check(*args)`; an AssertionError is reported as a known failure (pytest's
+    xfail) where the host stole STEAL_LIMIT or more of the CPU, else raised."""
+    import pytest
+
+    try:
+        check(*args)
+    except AssertionError:
+        if stolen.fraction >= STEAL_LIMIT:
+            pytest.xfail(f"the host stole {stolen.fraction:.0%} of the CPU (issue 9)")
+        raise

@@ -9,7 +9,7 @@ import subprocess
 import sys
 
 import pytest
-from hostload import STEAL_LIMIT, StolenCpu
+from hostload import StolenCpu, known_if_stolen
 
 
 @pytest.mark.skipif(shutil.which("cc") is None, reason="no C compiler (cc)")
@@ -34,12 +34,7 @@ def test_bench_loop_over_hil_reports_the_service_loop_and_late_drive_cycles(root
     with StolenCpu() as stolen:
         r = subprocess.run([sys.executable, "-m", "cellctl.cli", "bench", "loop", "--hil",
                             "--json"], capture_output=True, text=True, timeout=180, cwd=root)
-    try:
-        _hil_bench_as_specified(r)
-    except AssertionError:
-        if stolen.fraction >= STEAL_LIMIT:
-            pytest.xfail(f"the host stole {stolen.fraction:.0%} of the CPU (issue 9)")
-        raise
+    known_if_stolen(stolen, _hil_bench_as_specified, r)
 
 
 def _hil_bench_as_specified(r) -> None:

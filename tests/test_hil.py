@@ -14,7 +14,7 @@ import pytest
 
 pytest.importorskip("can_remote")
 
-from hostload import STEAL_LIMIT, StolenCpu
+from hostload import StolenCpu, known_if_stolen
 
 from cellctl import hilrun
 from cellctl.config import load_config
@@ -160,12 +160,7 @@ def test_experiment_1_over_hil_succeeds():
     reported as a known failure only if the host stole STEAL_LIMIT or more meanwhile."""
     with StolenCpu() as stolen:
         r = hilrun.run("exp1", 0)
-    try:
-        _experiment_1_as_specified(r)
-    except AssertionError:
-        if stolen.fraction >= STEAL_LIMIT:
-            pytest.xfail(f"the host stole {stolen.fraction:.0%} of the CPU (issue 9)")
-        raise
+    known_if_stolen(stolen, _experiment_1_as_specified, r)
 
 
 def _experiment_1_as_specified(r: dict) -> None:

@@ -34,7 +34,6 @@ class GripSequencer:
         self.seat_r2 = cfg.seat_tol_px ** 2
         self.check_r2 = cfg.seat_check_px ** 2 if cfg.seat_check_px > 0 else math.inf
         self.occl_r2 = cfg.occlusion_radius_px ** 2
-        self.stall_r2 = cfg.stall_px ** 2
         self.grip_ok = [False] * n_wires
         self.hold = [False] * n_wires
         self.defer = [False] * n_wires
@@ -52,11 +51,7 @@ class GripSequencer:
         self.seen = [False] * self.n
         self.all_seen = False
         self.lost_since: float | None = None
-        # MANIPULATE: far from x_o without getting nearer (since, and how far then), and
-        # the torque at its limit, since (_blocked)
-        self.stalled_since: float | None = None
-        self.stall_ref: float | None = None
-        self.pushing_since: float | None = None
+        self._clear_stall()
         self.wait_since: float | None = None   # WAIT for a target never seen, since
         # a wire held behind its tip: lost when its tip is farther than this from the
         # jaws (set by the controller at the grasp; 0: eq. (3) alone decides)
@@ -88,7 +83,7 @@ class GripSequencer:
         for j in range(self.n):
             self.defer[j] = False
         self.lost_since = None
-        self.stalled_since = self.stall_ref = self.pushing_since = None
+        self._clear_stall()
         self.realign_since = None
         self.phase = phase
         self.t_mark = t
@@ -225,7 +220,8 @@ class GripSequencer:
             self.lost_track[i] = False
             self.switches += 1
             self.phase = Phase.MANIPULATE
-            self.lost_since = self.stalled_since = self.stall_ref = self.pushing_since = None
+            self.lost_since = None
+            self._clear_stall()
             return (Decision.GRASPED, i)
         if t - self.t_mark > 10.0 * cfg.close_time_s + 0.2:
             # The gripper never reported closed: open and try again.
@@ -271,6 +267,13 @@ class GripSequencer:
             # loop; the supervisor reports it to the operator.
             self.fault = f"regrasp_limit:{i}"
         return (Decision.LOST_GRIP, i)
+
+    def _clear_stall(self) -> None:
+        """MANIPULATE's stall check from scratch: far from x_o without getting nearer
+        (since, and how far then), and the torque at its limit (since)."""
+        self.stalled_since: float | None = None
+        self.stall_ref: float | None = None
+        self.pushing_since: float | None = None
 
     def _blocked(self, t: float, x: float, y: float, st: CompositeState,
                  pushing: bool) -> bool:
