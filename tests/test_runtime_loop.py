@@ -240,3 +240,38 @@ def test_the_gripper_ring_interpolates_across_its_wrap_and_refuses_older_exposur
     assert gripper_in_ring(ring, 4, 0.0095) == pytest.approx((108.0, 50.0))  # newest held
     assert gripper_in_ring(ring, 4, 0.0005) is None                          # too old
     assert gripper_in_ring(np.zeros((8, 3)), 0, 0.001) is None
+
+
+def test_the_deadline_clock_keeps_one_grid_and_skips_what_a_stall_missed():
+    """rt.Deadlines skips whole periods after a pause or a stall of more than a period
+    (no burst of catch-up ticks), so its deadlines stay on t0 mod period for the life
+    of the process (`bench loop --hil` sets its C loop half a period off that grid) and
+    the next deadline is within a period."""
+    import time
+
+    from cellctl.runtime.rt import Deadlines
+
+    period = 0.002
+    dl = Deadlines(period, 0.0002)
+    phase = dl.t0 % period
+
+    def on_grid(deadline: float) -> float:
+        off = (deadline - phase) % period
+        return min(off, period - off)
+
+    def next_deadline() -> float:
+        return dl.t0 + dl.k * period
+
+    dl.reanchor()
+    for _ in range(3):
+        dl.wait()
+    time.sleep(0.02)                                   # a pause the caller knows of
+    dl.reanchor()
+    assert period <= next_deadline() - time.monotonic() < 2 * period
+    for stall_s in (0.03, 0.007):                      # 15 and 3.5 periods missed
+        dl.wait()
+        time.sleep(stall_s)
+        skips = dl.reanchors
+        assert dl.wait() > period and dl.reanchors == skips + 1
+        assert 0 < next_deadline() - time.monotonic() <= period
+        assert on_grid(next_deadline()) < 1e-9 and on_grid(dl.t0) < 1e-9

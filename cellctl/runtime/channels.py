@@ -68,6 +68,9 @@ def state_layout(n_wires: int) -> Layout:
         # configure (SDO with read-back, PDO mapping) and activate (CiA 402 state machine
         # to OPERATION ENABLED, first TPDOs in)
         ("configure_s", 1), ("activate_s", 1),
+        # the loop's deadline grid (rt.Deadlines: t0 + k·period, CLOCK_MONOTONIC s; its
+        # phase is kept for the life of the process), for a reference loop set off it
+        ("deadline_t0_s", 1),
     ])
 
 

@@ -416,6 +416,7 @@ class ControlProcess:
         st.put(st.layout.offset("pid"), (float(os.getpid()),))
         st.put(st.layout.offset("origin"), (self.origin,))
         dl = Deadlines(self.period, self.cfg.loop.spin_us * 1e-6)
+        st.put(st.layout.offset("deadline_t0_s"), (dl.t0,))   # its grid: kept from here on
         self._publish_world(force=True)
         self.publish_state(0.0, 0.0)
         st.put(st.layout.offset("ready"), (1.0,))

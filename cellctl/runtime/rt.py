@@ -8,7 +8,10 @@ warning.
 
 `Deadlines` wakes at t0 + k·period: `time.sleep` (clock_nanosleep on Linux) to
 `spin_s` before the deadline, then a busy-wait on the monotonic clock, so the
-kernel's wake-up latency is absorbed by the spin rather than added to the tick.
+kernel's wake-up latency is absorbed by the spin rather than added to the tick. After a
+pause or a stall it skips whole periods, so the deadlines stay on one grid
+(t0 mod period) for the life of the process: `bench loop --hil` sets a C reference loop
+half a period off that grid, on the same core, in the same run.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import gc
+import math
 import os
 import threading
 import time
@@ -98,9 +102,11 @@ class Deadlines:
         self.pauses = 0       # reanchors asked for: a pause that is not a miss
 
     def reanchor(self) -> None:
-        """Start the schedule afresh from now (after a pause that is not a miss): the
-        tick under way is the schedule's first, the next deadline a period on."""
-        self.t0 = time.monotonic() - (self.k - 1) * self.period
+        """Start afresh after a pause that is not a miss: the tick under way takes the
+        grid's first deadline at or after now, so it has at least a whole period
+        before the next (the first tick of a new cable does more than most)."""
+        behind = time.monotonic() - (self.t0 + (self.k - 1) * self.period)
+        self.t0 += math.ceil(behind / self.period) * self.period
         self.reanchors += 1
         self.pauses += 1
 
@@ -118,9 +124,12 @@ class Deadlines:
             if now >= deadline:
                 break
         late = now - deadline
-        if late > 5 * self.period:
-            # Far behind (a stall): do not run a burst of catch-up ticks.
-            self.t0 += late
+        if late > self.period:
+            # A stall (the host's, or a tick that overran): skip the deadlines it missed
+            # rather than run a burst of catch-up ticks — they would act on the same
+            # state, and each would be counted late — so the next is within a period,
+            # on the same grid.
+            self.t0 += math.floor(late / self.period) * self.period
             self.reanchors += 1
         return late
 
