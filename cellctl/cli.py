@@ -277,7 +277,8 @@ def _add_bench(sub) -> None:
                     help="seconds for the Python loop, and as many for the C loop (1..3600)")
     bl.add_argument("--hil", action="store_true",
                     help="over HIL (config/hil.yaml unless --config): the service's loop with "
-                    "the device drivers for one exp1 cable, no C loop")
+                    "the device drivers for one exp1 cable, and the C loop beside it on "
+                    "the same core")
     by = bsub.add_parser("cycle", parents=[common], help="the closed loop over many seeds")
     by.add_argument("--seeds", type=_count(1, 1_000_000), default=200,
                     help="cables (seeds) to run")

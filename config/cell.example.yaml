@@ -86,6 +86,8 @@ drivers:
       master_heartbeat_timeout_ms: 100    # the drives stop after this (0x1016:1)
       stale_s: 0.01
       quick_stop_option: 2
+      receive: loop                       # the 1 kHz loop reads the bus (thread: a listener)
+      frames_per_tick: 16                 # at most per tick: 3 drives at 1 kHz send ~6
       axes:
         # eds: your drive's EDS or DCF (the vendor's file; ours describes the HIL drive)
         # rated_torque_mnm: leave out to read 0x6076 from the drive; sdo: any further

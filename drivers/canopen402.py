@@ -17,14 +17,18 @@ write(t, tau) — each tick (or every `sync_period_s`): one RPDO per drive (cont
   torque in per mille of the rated torque), then SYNC, and the master's heartbeat every
   `master_heartbeat_ms`: the drives consume it, so a master that goes silent (the
   loop stalls, the process dies) stops them. Sent straight on the bus, no lock, no SDO.
-read(t) — the newest TPDO values the bus listener stored; their age is that of the
+read(t) — first the frames received since the last tick, taken off the bus by the loop
+  itself (`receive: loop`, the default: at most `frames_per_tick`, never waiting; with
+  `receive: thread` canopen's listener thread takes them, as it does always while
+  commissioning, for SDO); then the newest TPDO values; their age is that of the
   SYNC they answer (the n-th TPDO of a drive answers the n-th SYNC: CAN keeps the
   order), and the position is carried forward over that age by the drive's velocity
   (at most `extrapolate_s`), so the loop's delay does not grow with the link's. A
   cycle whose TPDOs have not arrived yet is counted late, never waited for.
 Faults, as named flags: a drive in FAULT (statusword bit 3), a drive that left
   OPERATION ENABLED, a heartbeat not seen for `heartbeat_timeout_ms`, an EMCY (decoded
-  into a bounded log), a bus error (a send that failed), state older than `stale_s`.
+  into a bounded log), a bus error (a send or a receive that failed), state older than
+  `stale_s`.
   On any of them the driver itself sends QUICK STOP with zero torque to every drive
   from then on: never a stale torque left standing. deactivate() disables them.
 """
@@ -40,7 +44,7 @@ from pathlib import Path
 
 from drivers.axes import AxisUnits
 from drivers.base import JointState, MotionDriver, MotionFault
-from drivers.canopen_sdo import Commissioner, open_network
+from drivers.canopen_sdo import Commissioner, FrameIntake, check_receive, open_network
 from drivers.errors import DriverConfigError, DriverNotAvailable
 
 # CiA 402 controlwords and statusword states (mask, value)
@@ -173,6 +177,16 @@ class _DriveLink:
         self.bad_frames = 0       # TPDOs of another length than their mapping's
         self.bad_frame: str | None = None   # the last one, for a person
 
+    def rearm(self) -> None:
+        """At (re-)activation, the explicit reset after a stop: the state from before
+        the stop is not taken for the drive's (its statusword there is not OPERATION
+        ENABLED: re-activated, the drives were reported DISABLED and stale at once and
+        stopped again), and the EMCYs and bad frames already reported no longer count
+        as faults (their log and text stay)."""
+        self.tpdo1 = self.tpdo2 = None
+        self.emcy_count = 0
+        self.bad_frames = 0
+
     def on_tpdo1(self, can_id, data, timestamp) -> None:
         if len(data) != TPDO1_BYTES:
             self._bad(can_id, data, TPDO1_BYTES)
@@ -216,7 +230,8 @@ class Canopen402(MotionDriver):
                  stale_s: float = 0.02, quick_stop_option: int = 2, emcy_log_size: int = 64,
                  sync_period_s: float | None = None, extrapolate_s: float = 0.02,
                  base_dir: str | None = None,
-                 bus_options: dict | None = None):
+                 bus_options: dict | None = None, receive: str = "loop",
+                 frames_per_tick: int = 16):
         super().__init__()
         try:
             import can  # noqa: F401
@@ -239,6 +254,10 @@ class Canopen402(MotionDriver):
             raise DriverConfigError(f"canopen402: sync_period_s must be in (0, 0.1] s, not "
                                     f"{sync_period_s!r}")
         self.sync_period_s = sync_period_s
+        check_receive("canopen402", receive, frames_per_tick)
+        self.receive, self.frames_per_tick = receive, frames_per_tick
+        self.intake: FrameIntake | None = None
+        self.last_bus_error: str | None = None
         self.extrapolate_s = float(extrapolate_s)
         self._next_sync = 0.0
         self.bus_args = {"interface": interface, "channel": channel, "bitrate": bitrate,
@@ -269,7 +288,9 @@ class Canopen402(MotionDriver):
     def on_configure(self) -> None:
         import canopen
 
-        net = self.network = open_network(self.bus_args, "canopen402")
+        net = self.network = open_network(self.bus_args, "canopen402",
+                                          [ax.node_id for ax in self.axes])
+        self.intake = FrameIntake(net, self.receive, self.frames_per_tick)
         try:
             for ax, link in zip(self.axes, self.links, strict=True):
                 node = canopen.RemoteNode(ax.node_id, canopen.import_od(ax.eds, ax.node_id))
@@ -353,13 +374,17 @@ class Canopen402(MotionDriver):
     # ---- activate: the CiA 402 state machine -----------------------------------------
     def on_activate(self) -> None:
         net = self.network
+        self.intake.to_thread()      # re-activated after a stop: SDO needs a bus reader
         net.nmt.send_command(0x01)   # all nodes OPERATIONAL
         self.tripped = MotionFault.NONE
+        for link in self.links:
+            link.rearm()
         for node in self.nodes:
             self._enable(node)
         self._cw = CW_ENABLE
         self._send_master_heartbeat(time.monotonic(), force=True)
         self._prime()
+        self.intake.to_loop()
 
     def _prime(self, timeout_s: float = 1.0) -> None:
         """Cyclic communication works before the loop starts: SYNC with zero torque
@@ -383,6 +408,22 @@ class Canopen402(MotionDriver):
             time.sleep(0.002)
         self._base = [self._syncs - ln.rx1 for ln in self.links]
         self._late_armed = False
+        self._one_fresh_cycle(timeout_s)
+
+    def _one_fresh_cycle(self, timeout_s: float) -> None:
+        """One more SYNC, answered by every drive, so that the loop's first read is
+        fresh: after the settling above the newest state was 50 ms old, beyond a real
+        cell's `stale_s` (10 ms), and the first tick stopped the cell as state_stale."""
+        before = [ln.rx1 for ln in self.links]
+        self._send_all(self._cw, zero=True)
+        t0 = time.monotonic()
+        while any(ln.rx1 == n for ln, n in zip(self.links, before, strict=True)):
+            if time.monotonic() - t0 > timeout_s:
+                silent = [ln.axis.node_id for ln, n in zip(self.links, before, strict=True)
+                          if ln.rx1 == n]
+                raise DriverConfigError(f"canopen402: node(s) {silent} did not answer the "
+                                        f"SYNC after enabling within {timeout_s} s")
+            time.sleep(0.0005)
 
     def _enable(self, node, timeout_s: float = 1.0) -> None:
         def sw() -> int:
@@ -400,6 +441,10 @@ class Canopen402(MotionDriver):
 
         if sw() & SW_FAULT:
             step(CW_FAULT_RESET, "SWITCH ON DISABLED")
+        elif state_name(sw()) == "QUICK STOP ACTIVE":
+            # the quick stop of a stop before this reset, where the drive stays there
+            # (quick-stop option 5-8, or its ramp not over): shutdown is no way out
+            step(CW_DISABLE, "SWITCH ON DISABLED")
         step(CW_SHUTDOWN, "READY TO SWITCH ON")
         step(CW_SWITCH_ON, "SWITCHED ON")
         step(CW_ENABLE, "OPERATION ENABLED")
@@ -407,6 +452,9 @@ class Canopen402(MotionDriver):
     def on_deactivate(self) -> None:
         """Torque off on every drive: zero torque, then SHUTDOWN (ready to switch on)."""
         self._send_all(CW_QUICK_STOP if self.tripped else CW_SHUTDOWN, zero=True)
+        # the SDOs below need a bus reader; the thread started here (from the loop's
+        # thread, so at its priority, on its core) runs only while the cell is stopped
+        self.intake.to_thread()
         for node in self.nodes:
             # a drive that is gone cannot be told; its consumer heartbeat stops it
             with contextlib.suppress(Exception):
@@ -481,6 +529,13 @@ class Canopen402(MotionDriver):
         self._late_armed = True              # the loop's first SYNC has no previous one
 
     def read(self, t: float) -> JointState:
+        intake = self.intake
+        if intake is not None and intake.in_loop:
+            failed = intake.drain()
+            if failed is not None:
+                self.bus_errors += 1
+                self.last_bus_error = failed
+                self.tripped |= MotionFault.BUS_ERROR
         now = time.monotonic()
         s = self._state
         flags = self.tripped

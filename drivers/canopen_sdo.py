@@ -1,5 +1,6 @@
-"""What the CANopen drivers share: opening the bus, and commissioning over SDO with
-every value read back (python-can + canopen; imported only by drivers that use them).
+"""What the CANopen drivers share: opening the bus, who takes frames off it, and
+commissioning over SDO with every value read back (python-can + canopen; imported
+only by drivers that use them).
 """
 
 from __future__ import annotations
@@ -20,20 +21,106 @@ def no_delay(bus) -> None:
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
 
 
-def open_network(bus_args: dict, who: str):
-    """A canopen Network on the python-can bus the config names; DeviceNotFound if the
-    bus cannot be opened."""
+# Interfaces whose receive filters act outside this process: socketcan's in the kernel,
+# python-can-remote's in the server. Elsewhere python-can may filter in software, and
+# then a `recv(0)` that meets a frame filtered out returns None with more queued —
+# the loop would take that for an empty bus and fall behind (FrameIntake.drain).
+FILTERED_OUTSIDE = ("socketcan", "remote")
+
+
+def node_filters(node_ids) -> list[dict]:
+    """python-can receive filters for every frame of these nodes (any function code,
+    the node id in the low 7 bits: TPDOs, SDO answers, heartbeat, EMCY) and nothing
+    else: the bus reader never wakes for another device's frames or another master's
+    — over HIL that was half of what it took (the I/O module's driver received every
+    drive's TPDOs, at ~25 µs a frame over python-can-remote)."""
+    return [{"can_id": int(n), "can_mask": 0x7F, "extended": False} for n in node_ids]
+
+
+def open_network(bus_args: dict, who: str, node_ids=()):
+    """A canopen Network on the python-can bus the config names — where the interface
+    filters outside this process, receiving only the frames of `node_ids` (unless the
+    config's bus options give `can_filters`); DeviceNotFound if the bus cannot be
+    opened."""
     import can
     import canopen
 
     net = canopen.Network()
     net.NOTIFIER_CYCLE = 0.1        # a quick disconnect: the listener wakes every 0.1 s
+    if node_ids and "can_filters" not in bus_args and bus_args.get("interface") in FILTERED_OUTSIDE:
+        bus_args = {**bus_args, "can_filters": node_filters(node_ids)}
     try:
         net.connect(**bus_args)
     except (can.CanError, OSError, ValueError, ImportError) as e:
         raise DeviceNotFound(f"{who}: cannot open the CAN bus {bus_args}: {e}") from None
     no_delay(net.bus)
     return net
+
+
+RECEIVE_MODES = ("loop", "thread")
+
+
+def check_receive(who: str, receive: str, frames_per_tick: int) -> None:
+    if receive not in RECEIVE_MODES:
+        raise DriverConfigError(f"{who}: receive must be one of {list(RECEIVE_MODES)}, "
+                                f"not {receive!r}")
+    if not (isinstance(frames_per_tick, int) and 1 <= frames_per_tick <= 1024):
+        raise DriverConfigError(f"{who}: frames_per_tick must be 1..1024, not "
+                                f"{frames_per_tick!r}")
+
+
+class FrameIntake:
+    """Who takes the received frames off the bus and hands them to canopen (its
+    `Network.notify`, which calls the drivers' subscriptions).
+
+    While a driver commissions, canopen's listener thread does: its SDO client waits
+    for answers that only a reader of the bus delivers. Once the driver is active and
+    `receive` is "loop", the control loop does it itself, at most `frames_per_tick`
+    frames each tick (in the driver's `read`): the loop's process then has no bus thread
+    to share the interpreter with. With a listener thread, the loop waited for the
+    interpreter lock whenever the thread on the other core held it — and the whole time
+    the host stalled that core meanwhile: over HIL its period jitter p99 went above 1.5x
+    the C loop's beside it in 4 of 11 runs, read in the loop in none (docs/hil.md).
+    `recv(0)` never waits for a frame; a burst beyond `frames_per_tick` stays queued for
+    the next tick, which the state's age shows."""
+
+    def __init__(self, net, receive: str, frames_per_tick: int):
+        self.net = net
+        self.receive = receive
+        self.frames_per_tick = frames_per_tick
+        self.in_loop = False
+
+    def to_loop(self) -> None:
+        """From now on the control loop reads the bus (`drain`)."""
+        if self.receive == "loop" and not self.in_loop:
+            if self.net.notifier is not None:
+                self.net.notifier.stop(1.0)
+            self.in_loop = True
+
+    def to_thread(self) -> None:
+        """A listener thread reads the bus again (for SDO: re-activation)."""
+        import can
+
+        if self.in_loop:
+            net = self.net
+            net.notifier = can.Notifier(net.bus, net.listeners, net.NOTIFIER_CYCLE)
+            self.in_loop = False
+
+    def drain(self) -> str | None:
+        """The frames received since the last tick, to their subscribers; the error
+        text if the bus failed."""
+        if not self.in_loop:
+            return None
+        bus, notify = self.net.bus, self.net.notify
+        for _ in range(self.frames_per_tick):
+            try:
+                msg = bus.recv(0.0)
+            except Exception as e:       # any interface's failure to read (websocket too)
+                return f"{type(e).__name__}: {e}"
+            if msg is None:
+                break
+            notify(msg.arbitration_id, msg.data, msg.timestamp)
+        return None
 
 
 class Commissioner:

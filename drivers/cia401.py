@@ -5,7 +5,9 @@ the jaw switch, where one is wired, one bit of input byte 0x6000:1, received by 
 on each SYNC (the motion driver on the same bus sends it). configure() checks the
 device type (profile 401), sets the producer heartbeat and writes the PDO mapping,
 reading each value back; activate() starts the node. Without a feedback input the
-jaws are taken to follow the valve after `switch_time_s`.
+jaws are taken to follow the valve after `switch_time_s`. Once active, its frames
+are taken off the bus by the control loop in read() (`receive: loop`, the default;
+`thread`: canopen's listener thread, as while commissioning), as in `canopen402`.
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ from __future__ import annotations
 import time
 
 from drivers.base import GripperDriver, GripperState
-from drivers.canopen_sdo import Commissioner, open_network
+from drivers.canopen_sdo import Commissioner, FrameIntake, check_receive, open_network
 from drivers.errors import DriverConfigError, DriverNotAvailable
 
 
@@ -23,7 +25,8 @@ class Cia401Valve(GripperDriver):
                  output_bit: int = 0, feedback_bit: int | None = None,
                  switch_time_s: float = 0.035, heartbeat_ms: int = 100,
                  sdo_timeout_s: float = 0.3, stale_s: float = 0.1, base_dir: str | None = None,
-                 bus_options: dict | None = None):
+                 bus_options: dict | None = None, receive: str = "loop",
+                 frames_per_tick: int = 16):
         super().__init__()
         try:
             import canopen  # noqa: F401
@@ -42,6 +45,9 @@ class Cia401Valve(GripperDriver):
         if not eds or not p.is_file():
             raise DriverConfigError(f"cia401: no EDS/DCF file {p if eds else '(eds not set)'}")
         self.eds = str(p)
+        check_receive("cia401", receive, frames_per_tick)
+        self.receive, self.frames_per_tick = receive, frames_per_tick
+        self.intake: FrameIntake | None = None
         self.bus_args = {"interface": interface, "channel": channel, "bitrate": bitrate,
                          **(bus_options or {})}
         self.node_id = node_id
@@ -64,7 +70,8 @@ class Cia401Valve(GripperDriver):
         import can
         import canopen
 
-        net = self.network = open_network(self.bus_args, "cia401")
+        net = self.network = open_network(self.bus_args, "cia401", [self.node_id])
+        self.intake = FrameIntake(net, self.receive, self.frames_per_tick)
         sdo = self.sdo = Commissioner("cia401")
         self.commissioned = sdo.done
         try:
@@ -96,6 +103,7 @@ class Cia401Valve(GripperDriver):
 
     def on_activate(self) -> None:
         self.node.nmt.state = "OPERATIONAL"
+        self.intake.to_loop()
 
     def on_deactivate(self) -> None:
         """The valve is left as it is (a held wire is not dropped by a stop)."""
@@ -123,6 +131,11 @@ class Cia401Valve(GripperDriver):
 
     def read(self, t: float) -> GripperState:
         s = self._state
+        intake = self.intake
+        if intake is not None and intake.in_loop:
+            failed = intake.drain()
+            if failed is not None:
+                s.fault = f"I/O module's frames not received: {failed}"
         s.t_s = t
         s.commanded_closed = self._cmd
         if self.fb_mask is not None:

@@ -210,8 +210,8 @@ def test_drive_fault_in_torque_mode_quick_stops_every_drive(cell):
     try:
         cycle(m, 20, tau=(1.0, 1.0, 10.0))
         cell.drives[1].inject_fault(0x2310)              # over-current
-        # the EMCY and the FAULT statusword reach the master through its bus thread:
-        # on a loaded machine that can take longer than a few 1 ms cycles
+        # the EMCY and the FAULT statusword reach the master's next reads: on a loaded
+        # machine that can take longer than a few 1 ms cycles
         s = until_fault(m, MotionFault.DRIVE_FAULT | MotionFault.EMERGENCY)
         assert s.faults & MotionFault.DRIVE_FAULT and s.faults & MotionFault.EMERGENCY
         assert any("0x2310 continuous over-current" in e for e in m.emergencies())
@@ -284,15 +284,21 @@ def test_heartbeat_lost_is_named_and_stops_the_others(cell):
         m.cleanup()
 
 
-def test_emcy_storm_keeps_memory_bounded(cell):
-    m = master(cell, emcy_log_size=32)
+def test_emcy_storm_keeps_memory_bounded_and_each_tick_short(cell):
+    """A drive that babbles EMCYs: the log stays bounded, and a tick takes at most
+    `frames_per_tick` frames off the bus (the rest wait for the next ticks), so the
+    loop's read stays short while the storm is worked through."""
+    m = master(cell, emcy_log_size=32, frames_per_tick=16)
     m.configure()
     m.activate()
     try:
         cell.drives[2].emcy_storm(500)
+        time.sleep(0.01)
+        m.read(0.0)
+        assert 0 < m.links[2].emcy_count <= 16
         deadline = time.monotonic() + 2.0
         while m.links[2].emcy_count < 500 and time.monotonic() < deadline:
-            time.sleep(0.01)
+            cycle(m, 1, tau=(0.0, 0.0, 0.0))
         assert m.links[2].emcy_count == 500
         assert len(m.emcy_log) == 32
         s = cycle(m, 3, tau=(1.0, 1.0, 10.0))
@@ -359,9 +365,9 @@ def test_cia401_valve_with_feedback(cell):
     try:
         for close in (True, False, True):
             g.write(0.0, close)
-            for _ in range(10):
+            for _ in range(10):          # both read every tick, as the loop does
                 cycle(m, 1)
-            s = g.read(0.0)
+                s = g.read(0.0)
             assert s.commanded_closed is close and s.closed is close and s.fault is None
             assert cell.io.outputs == (4 if close else 0)
     finally:
@@ -385,3 +391,119 @@ def test_option_errors_are_named():
     with pytest.raises(DriverConfigError, match="distinct"):
         registry.make("motion", "canopen402", interface="virtual", axes=[
             {"node_id": 1, "eds": DRIVE_EDS, **UNITS[i]} for i in range(3)])
+    with pytest.raises(DriverConfigError, match=r"receive must be one of \['loop', 'thread'\]"):
+        registry.make("motion", "canopen402", interface="virtual", receive="poll", axes=[
+            {"node_id": i + 1, "eds": DRIVE_EDS, **UNITS[i]} for i in range(3)])
+    with pytest.raises(DriverConfigError, match=r"frames_per_tick must be 1\.\.1024"):
+        registry.make("gripper", "cia401", interface="virtual", eds=IO_EDS,
+                      frames_per_tick=0)
+
+
+def _reader(net) -> bool:
+    """A listener thread reads this network's bus (the cell's devices, on the same
+    channel, have their own)."""
+    return net.notifier is not None and not net.notifier.stopped
+
+
+def test_active_the_loop_reads_the_bus_itself_and_sdo_gets_a_reader_back(cell):
+    """`receive: loop` (the default): once active no bus thread is left (the loop's
+    reads take the frames); deactivate starts one for its SDOs, and re-activation —
+    SDO all the way to OPERATION ENABLED — ends without one again. `receive: thread`
+    keeps canopen's listener thread."""
+    import threading
+
+    m = master(cell)
+    m.configure()
+    assert _reader(m.network)                           # commissioning: SDO needs it
+    threads = threading.active_count()
+    m.activate()
+    try:
+        assert not _reader(m.network) and threading.active_count() == threads - 1
+        s = cycle(m, 20, tau=(1.0, 1.0, 10.0))
+        assert s.faults == MotionFault.NONE and s.age_s < 0.05
+        m.deactivate()
+        assert _reader(m.network) and threading.active_count() == threads
+        assert all(d.state != "OE" for d in cell.drives)
+        m.activate()
+        assert not _reader(m.network) and threading.active_count() == threads - 1
+        assert [d.state for d in cell.drives] == ["OE"] * 3
+        assert cycle(m, 10).faults == MotionFault.NONE
+    finally:
+        m.cleanup()
+    t = master(cell, receive="thread")
+    t.configure()
+    t.activate()
+    try:
+        assert _reader(t.network)
+        assert cycle(t, 20).faults == MotionFault.NONE
+    finally:
+        t.cleanup()
+
+
+@pytest.mark.parametrize("receive", ["loop", "thread"])
+def test_the_first_read_after_activation_and_after_a_reset_is_fresh(cell, receive):
+    """The loop's first tick after activate() finds the drives' state fresh — at a real
+    cell's stale_s (10 ms) — and so after a stop and the explicit reset (re-activation):
+    until session fifteen the first read was 50 ms old (state_stale), and after a
+    reset the state from before the stop (DISABLED) and its EMCYs were taken for the
+    drives', which stopped the cell again at once."""
+    m = master(cell, receive=receive, stale_s=0.01)
+    m.configure()
+    m.activate()
+    try:
+        assert m.read(0.0).faults == MotionFault.NONE
+        cycle(m, 10, tau=(1.0, 1.0, 10.0))
+        cell.drives[1].inject_fault(0x2310)
+        s = until_fault(m, MotionFault.DRIVE_FAULT | MotionFault.EMERGENCY)
+        assert s.faults & MotionFault.DRIVE_FAULT
+        cycle(m, 5)
+        m.deactivate()
+        m.activate()                              # the reset: fault reset, enabled again
+        assert [d.state for d in cell.drives] == ["OE"] * 3
+        assert m.read(0.0).faults == MotionFault.NONE
+        assert cycle(m, 10).faults == MotionFault.NONE
+        assert any("0x2310" in e for e in m.emergencies())   # the log keeps it
+    finally:
+        m.cleanup()
+
+
+def test_a_receive_that_fails_in_the_loop_is_a_bus_error_and_stops_every_drive(cell):
+    m = master(cell)
+    m.configure()
+    m.activate()
+    bus = m.network.bus
+    try:
+        cycle(m, 10, tau=(1.0, 1.0, 10.0))
+
+        def broken(timeout=None):
+            raise can.CanOperationError("controller in bus-off")
+        bus.recv = broken
+        s = m.read(0.0)
+        assert s.faults & MotionFault.BUS_ERROR and m.bus_errors == 1
+        assert m.last_bus_error == "CanOperationError: controller in bus-off"
+        del bus.recv
+        stopped_on_drive_side(cell, m)
+    finally:
+        m.cleanup()
+
+
+def test_node_filters_pass_every_frame_of_the_nodes_and_nothing_else():
+    """The receive filters the drivers give interfaces that filter outside the process
+    (socketcan, python-can-remote): each node's TPDOs, SDO answers, heartbeat and EMCY,
+    not another node's nor the SYNC; checked with python-can's own filter matching."""
+    from drivers.canopen_sdo import node_filters
+
+    ch = f"filters-{next(_chan)}"
+    rx = can.Bus(interface="virtual", channel=ch, can_filters=node_filters([1, 2]))
+    tx = can.Bus(interface="virtual", channel=ch)
+    try:
+        ids = [0x181, 0x282, 0x581, 0x702, 0x082, 0x183, 0x080, 0x77F, 0x000, 0x20A]
+        for i in ids:
+            tx.send(can.Message(arbitration_id=i, data=b"\x00", is_extended_id=False))
+        got = []
+        while (msg := rx.recv(0.05)) is not None:
+            got.append(msg.arbitration_id)
+        assert got == [0x181, 0x282, 0x581, 0x702, 0x082]
+    finally:
+        rx.shutdown()
+        tx.shutdown()
