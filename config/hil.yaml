@@ -116,6 +116,7 @@ drivers:
       eds: eds/cellctl_cia401_io.eds
       output_bit: 0                       # the valve
       feedback_bit: 1                     # the jaw switch
+      stale_s: 0.25                       # as the drives': the loopback link stalls at times
   camera:
     name: shm
     # a camera silent for 0.5 s (the driver's default) ended the vision process on a

@@ -65,6 +65,7 @@ class Cia401Valve(GripperDriver):
         self._cmd = False
         self._t_switch = -1e9
         self._next_refresh = 0.0
+        self._valve_fault: str | None = None
 
     def on_configure(self) -> None:
         import can
@@ -125,12 +126,16 @@ class Cia401Valve(GripperDriver):
             self._rpdo.data[0] = out
             try:
                 self.network.bus.send(self._rpdo)
-                self._state.fault = None
+                self._valve_fault = None
             except Exception as e:
-                self._state.fault = f"valve output not sent: {e}"
+                self._valve_fault = f"valve output not sent: {e}"
 
     def read(self, t: float) -> GripperState:
+        """The valve as commanded, the jaws as their switch (or the switching time) has
+        them, and the fault of this moment — the last send's, a receive's, a jaw switch
+        not heard — which clears when its cause does."""
         s = self._state
+        s.fault = self._valve_fault
         intake = self.intake
         if intake is not None and intake.in_loop:
             failed = intake.drain()

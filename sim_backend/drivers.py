@@ -74,6 +74,10 @@ class SimGripper(GripperDriver):
             self._last, self._world = close, w
             w.write_gripper(close)
 
+    def inject(self, fault: str | None) -> None:
+        """A gripper fault as a real driver reports it (fault-injection tests)."""
+        self._state.fault = fault
+
     def read(self, t: float) -> GripperState:
         w = self.cell.world
         s = self._state

@@ -4,6 +4,7 @@ LocalNodes, on python-can's `virtual` bus in this process. Commissioning read-ba
 PDO verification, the state machine, torque in per mille, and each fault checked on
 the drive side."""
 
+import contextlib
 import time
 from pathlib import Path
 
@@ -354,25 +355,49 @@ def test_a_silent_master_is_stopped_by_the_drives_consumer_heartbeat(cell):
         m.cleanup()
 
 
-def test_cia401_valve_with_feedback(cell):
+@contextlib.contextmanager
+def valve_and_drives(cell, **valve_options):
+    """The cia401 valve (jaw switch on bit 2) beside the drives that SYNC it, both
+    configured and active, as the control process has them."""
     g = registry.make("gripper", "cia401", interface="virtual", channel=cell.channel,
-                      node_id=10, eds=IO_EDS, output_bit=2, feedback_bit=2)
+                      node_id=10, eds=IO_EDS, output_bit=2, feedback_bit=2, **valve_options)
     m = master(cell)
     m.configure()
     g.configure()
     m.activate()
     g.activate()
     try:
-        for close in (True, False, True):
-            g.write(0.0, close)
-            for _ in range(10):          # both read every tick, as the loop does
-                cycle(m, 1)
-                s = g.read(0.0)
-            assert s.commanded_closed is close and s.closed is close and s.fault is None
-            assert cell.io.outputs == (4 if close else 0)
+        yield g, m
     finally:
         g.cleanup()
         m.cleanup()
+
+
+def ticks(g, m, n):
+    """n ticks: both drivers read every tick, as the loop does; the valve's last state."""
+    s = None
+    for _ in range(n):
+        cycle(m, 1)
+        s = g.read(0.0)
+    return s
+
+
+def test_cia401_valve_with_feedback(cell):
+    with valve_and_drives(cell) as (g, m):
+        for close in (True, False, True):
+            g.write(0.0, close)
+            s = ticks(g, m, 10)
+            assert s.commanded_closed is close and s.closed is close and s.fault is None
+            assert cell.io.outputs == (4 if close else 0)
+
+
+def test_cia401_names_a_jaw_switch_not_heard_and_clears_when_it_is_again(cell):
+    with valve_and_drives(cell, stale_s=0.03) as (g, m):
+        assert ticks(g, m, 10).fault is None
+        cell.io.silent = True                   # the module stops sending its inputs
+        assert ticks(g, m, 60).fault == "jaw feedback: no input PDO from the I/O module"
+        cell.io.silent = False
+        assert ticks(g, m, 10).fault is None
 
 
 def test_cia401_refuses_a_module_that_is_not_401(cell):

@@ -162,6 +162,20 @@ def test_stale_vision_holds_and_starts_no_grasp_then_lost_is_a_fault(cfg):
     assert loop.fault.name == "vision_lost" and loop.mode is Mode.STOPPED
 
 
+def test_a_gripper_fault_is_a_named_controlled_stop(cfg):
+    """A gripper driver's fault (a valve output not sent, the jaw switch not heard)
+    stops the cell like a drive's: until session fifteen it was reported by the
+    drivers and read by no one, and the controller went on grasping blind."""
+    loop, cell = sim_loop(cfg)
+    tick_until(loop, cell, 0.3)
+    assert loop.mode is Mode.RUNNING
+    loop.gripper.inject("jaw feedback: no input PDO from the I/O module")
+    tick_until(loop, cell, 0.302)
+    f = loop.pop_fault()
+    assert f is not None and f.name == "gripper_fault" and "jaw feedback" in f.detail
+    assert f.recorder is not None and loop.mode in (Mode.STOPPING, Mode.STOPPED)
+
+
 def test_flight_recorder_keeps_the_newest_rows_in_order():
     rec = FlightRecorder(5)
     for k in range(12):

@@ -104,6 +104,10 @@ class ControlLoop:
             return None
         self.last_state = js
         fault = sup.check_state(t, js)
+        if fault is None and gs.fault is not None:
+            # a valve that cannot be switched, or jaws whose switch is not heard, would
+            # have the controller grasp and release blind
+            fault = Fault("gripper_fault", t, detail=gs.fault)
         if fault is None and (late_s > 0.0 or sup.missed_in_row):
             fault = sup.check_deadline(t, late_s)
         ctrl = self.ctrl
