@@ -488,8 +488,13 @@ class Canopen402(MotionDriver):
                 pm = lim if pm > lim else (-lim if pm < -lim else pm)
             struct.pack_into("<Hh", msg.data, 0, cw, pm)
             bus.send(msg)
+        # the SYNC carries the time its answers are dated at (read); over HIL the
+        # emulated cell's camera dates its frames of that cycle by it (a real bus
+        # ignores a sent frame's timestamp)
+        now = time.monotonic()
+        self._sync.timestamp = now
         bus.send(self._sync)
-        self._sync_t[self._syncs % SYNC_RING] = time.monotonic()
+        self._sync_t[self._syncs % SYNC_RING] = now
         self._syncs += 1
 
     def write(self, t: float, tau_nm) -> None:

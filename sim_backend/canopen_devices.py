@@ -37,6 +37,8 @@ class Plant(Protocol):
 
     def apply(self, axis: int, tau: float) -> None: ...
 
+    def begin_sync(self, t_sync: float) -> None: ...   # the SYNC's timestamp, before its steps
+
     def step(self) -> None: ...
 
     def joint(self, axis: int) -> tuple[float, float, float]: ...   # q, qd, tau applied
@@ -53,6 +55,9 @@ class InertiaPlant:
 
     def apply(self, axis: int, tau: float) -> None:
         self.tau[axis] = tau
+
+    def begin_sync(self, t_sync: float) -> None:
+        pass
 
     def step(self) -> None:
         for i in range(len(self.q)):
@@ -341,6 +346,7 @@ class SyncHub:
             for d in self.devices:
                 if isinstance(d, EmulatedDrive):
                     d.apply_sync()
+            self.plant.begin_sync(timestamp)
             for _ in range(self.substeps):
                 self.plant.step()
             self.syncs += 1

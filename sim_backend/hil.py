@@ -40,22 +40,44 @@ BUS_CHANNEL = "cellctl-hil"
 
 
 class WorldPlant:
-    """The MuJoCo world as the drives' plant: torques per axis, one step per SYNC."""
+    """The MuJoCo world as the drives' plant: torques per axis, `substeps` physics steps
+    per SYNC.
 
-    def __init__(self, cell: SimCell, on_step=None):
+    Each step's host time is the master's clock: the master dates the drives' answers
+    to SYNC k at the time it sent SYNC k (as a real drive samples on receiving it), and
+    here the world after SYNC k's steps is the state those answers carry. So the state
+    after the i-th of n steps is dated t_sync − (n − i)·dt — what the camera's frames
+    of it are stamped with. Dated on arrival instead, a frame was later than the
+    master's view of the same state by the link's delay: over HIL the gripper in the
+    image lagged where the master had it by 3 ms (median, 4.5 px at speed), more on a
+    loaded host, and a carried wire looked like slipping in the jaws."""
+
+    def __init__(self, cell: SimCell, on_step=None, substeps: int = 1):
         self.cell = cell
         self.tau = [0.0, 0.0, 0.0]
         self.on_step = on_step
+        self.substeps = substeps
+        self._t_sync = 0.0
+        self._i = 0
 
     def apply(self, axis: int, tau: float) -> None:
         self.tau[axis] = tau
+
+    def begin_sync(self, t_sync: float) -> None:
+        """The SYNC's timestamp: the master's send time where it came with it (the
+        server keeps senders' timestamps; the same host's monotonic clock, so within a
+        second of now), else now."""
+        now = time.monotonic()
+        self._t_sync = t_sync if 0.0 <= now - t_sync < 1.0 else now
+        self._i = 0
 
     def step(self) -> None:
         w = self.cell.world
         w.write_torque(self.tau)
         w.step()
+        self._i += 1
         if self.on_step is not None:
-            self.on_step(w)
+            self.on_step(w, self._t_sync - (self.substeps - self._i) * w.dt)
 
     def joint(self, axis: int) -> tuple[float, float, float]:
         d = self.cell.world.data
@@ -86,13 +108,14 @@ class HilCamera:
     def frames(self) -> int:
         return int(self._frames.value)
 
-    def on_step(self, world) -> None:
-        """In the SYNC handler: at a frame instant, a snapshot of the geometry."""
+    def on_step(self, world, t_host: float) -> None:
+        """In the SYNC handler: at a frame instant, a snapshot of the geometry, exposed
+        at `t_host` (WorldPlant: the master's clock)."""
         if world.t + 1e-9 < self.next_t:
             return
         self.next_t += self.period
         pts = np.stack([world.wire_points_xy(i) for i in range(world.n_wires)])
-        snap = (time.monotonic(), world.t, world.tool_px(), world.gripper_closed, pts,
+        snap = (t_host, world.t, world.tool_px(), world.gripper_closed, pts,
                 world.tips_px())
         with contextlib.suppress(queue.Full):   # the renderer is behind: the frame is lost
             self.q.put_nowait(snap)
@@ -172,16 +195,19 @@ class HilServer:
         self.cell = SimCell(cfg, recipe, scenario)
         self.scenario = self.cell.load(seed)
         self.camera = HilCamera(cfg, self.cell, seed)
-        self.plant = WorldPlant(self.cell, self.camera.on_step)
+        sync = cfg.drivers.motion.options.get("sync_period_s") or 1.0 / cfg.loop.rate_hz
+        self.substeps = max(1, round(sync / cfg.sim.timestep_s))
+        self.plant = WorldPlant(self.cell, self.camera.on_step, self.substeps)
         self.net = canopen.Network()
         self.net.NOTIFIER_CYCLE = 0.1
         self.net.connect(interface="virtual", channel=BUS_CHANNEL, receive_own_messages=False)
         self.drives, self.io = self._devices()
-        sync = cfg.drivers.motion.options.get("sync_period_s") or 1.0 / cfg.loop.rate_hz
-        self.substeps = max(1, round(sync / cfg.sim.timestep_s))
         self.hub = SyncHub(self.net, self.plant, [*self.drives, self.io], self.substeps)
+        # each client's frames keep the timestamp its sender gave them (the master's
+        # SYNC: WorldPlant)
         self.server = _remote_server_class()(cfg.hil.host, cfg.hil.port, interface="virtual",
-                                   channel=BUS_CHANNEL, receive_own_messages=False)
+                                             channel=BUS_CHANNEL, receive_own_messages=False,
+                                             preserve_timestamps=True)
         self.thread = threading.Thread(target=self.server.serve_forever, name="hil-can",
                                        daemon=True)
         self.thread.start()

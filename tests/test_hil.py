@@ -100,6 +100,32 @@ def test_the_camera_delivers_rendered_frames_with_exposure_times(hil):
         cam.cleanup()
 
 
+def test_the_world_after_a_sync_is_dated_by_the_masters_clock():
+    """The emulated cell's steps for SYNC k are dated as the master dates the drives'
+    answers to it — at the time it sent SYNC k, carried in the frame — the i-th of n
+    steps at t_sync - (n - i)·dt; the camera stamps its frames so. A SYNC without the
+    master's time (not within a second of now on this host's clock) is dated now."""
+    from sim_backend.cell import SimCell
+    from sim_backend.hil import WorldPlant
+
+    cfg = load_config(hilrun.HIL_CONFIG)
+    cell = SimCell(cfg, cfg.load_recipe(), "exp1")
+    cell.load(0)
+    stamps = []
+    plant = WorldPlant(cell, lambda _w, t: stamps.append(t), substeps=4)
+    dt = cell.world.dt
+    t_sync = time.monotonic() - 0.010
+    plant.begin_sync(t_sync)
+    for _ in range(4):
+        plant.step()
+    assert stamps == pytest.approx([t_sync - 3 * dt, t_sync - 2 * dt, t_sync - dt, t_sync],
+                                   abs=1e-12)
+    stamps.clear()
+    plant.begin_sync(1.7e9)                    # python-can's wall-clock default
+    plant.step()
+    assert abs(stamps[0] + 3 * dt - time.monotonic()) < 0.5
+
+
 def test_the_server_reports_the_worlds_events_at_exit(tmp_path):
     port = free_port()
     env = hilrun.hil_environ(port, f"cellctl_hil_test_{secrets.token_hex(3)}")
