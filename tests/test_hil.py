@@ -164,7 +164,9 @@ def test_the_emulated_devices_run_fifo_below_the_loop_and_the_renderer_does_not(
         want = cfg.hil.sched_fifo_priority
         assert 0 < want < cfg.loop.sched_fifo_priority
         tids = [int(t) for t in os.listdir(f"/proc/{server.pid}/task")]
-        assert len(tids) > 3
+        # at least the main thread, the devices' bus listener and the WebSocket
+        # server's (a fourth, multiprocessing's, comes and goes: `> 3` failed once)
+        assert len(tids) >= 3
         assert all(os.sched_getscheduler(t) == os.SCHED_FIFO for t in tids)
         assert {os.sched_getparam(t).sched_priority for t in tids} == {want}
         renderers = _children(server.pid)

@@ -78,6 +78,7 @@ class ControlProcess:
         self.n = len(recipe.wires)
         self.period = 1.0 / cfg.loop.rate_hz
         self.t = 0.0
+        self.t_read = 0.0     # the time of the last tick's read (the gripper ring's)
         self.simulated = cfg.drivers.simulated
         self.ctrl = TwoLevelController.from_config(cfg, recipe)
         est = TipEstimator.from_config(cfg, self.n)
@@ -343,7 +344,9 @@ class ControlProcess:
         x, xd = out.x_px, out.xd_px_s
         blk.begin()
         ring = self._ring
-        ring[3 * k:3 * k + 3] = (self.t, x[0], x[1])
+        # dated when the state it comes from was read (the simulated cell's clock has
+        # moved a period on since)
+        ring[3 * k:3 * k + 3] = (self.t_read, x[0], x[1])
         self._ring_head[0] = k
         self._tick_info += 1
         if self._tick_info >= 5:
@@ -437,6 +440,10 @@ class ControlProcess:
                 continue
             late = dl.wait()
             wake = mono()
+            if not self.simulated:
+                # the tick's time is when it woke to read the drives (the state is
+                # carried to then); it was the end of the tick before, ~0.8 ms earlier
+                self.t = wake - self.origin
             # a period that spans a pause (the simulated cell building the next cable's
             # world, a bench's suspension) is not the loop's: it is not in the histogram
             period_us = (wake - prev_wake) * 1e6 if dl.pauses == pauses else None
@@ -452,13 +459,15 @@ class ControlProcess:
                 self._end_cable_if_active("stopped", loop.fault)
                 self.exit_after_stop = True
             t_tick = mono()
+            self.t_read = self.t
             decision = loop.tick(self.t, late)
             tick_us = (mono() - t_tick) * 1e6
             self.after_tick(decision)
             if late > 1e-3:
                 self.late_1ms += 1
-            # the simulated cell's clock is its tick count; devices run on the real clock
-            self.t = self.t + self.period if self.simulated else mono() - self.origin
+            if self.simulated:
+                # its clock is its tick count: the world has stepped a period in write
+                self.t = self.t + self.period
             self._publish_world()
             loop.compute_us = tick_us
             self.publish_state(late, tick_us)
