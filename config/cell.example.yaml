@@ -108,6 +108,8 @@ drivers:
       output_bit: 0                       # the valve's solenoid
       feedback_bit: 1                     # the jaw switch (leave out if none is wired)
       switch_time_s: 0.035
+      heartbeat_ms: 100                   # the module's heartbeat (0x1017)
+      heartbeat_timeout_ms: 300           # ours on it: not heard this long → gripper_fault
   camera:
     name: pylon
     options:

@@ -117,6 +117,7 @@ drivers:
       output_bit: 0                       # the valve
       feedback_bit: 1                     # the jaw switch
       stale_s: 0.25                       # as the drives': the loopback link stalls at times
+      heartbeat_timeout_ms: 400           # the module's heartbeat (100 ms), as the drives'
   camera:
     name: shm
     # a camera silent for 0.5 s (the driver's default) ended the vision process on a

@@ -384,7 +384,6 @@ class Canopen402(MotionDriver):
         self._cw = CW_ENABLE
         self._send_master_heartbeat(time.monotonic(), force=True)
         self._prime()
-        self.intake.to_loop()
 
     def _prime(self, timeout_s: float = 1.0) -> None:
         """Cyclic communication works before the loop starts: SYNC with zero torque
@@ -408,6 +407,10 @@ class Canopen402(MotionDriver):
             time.sleep(0.002)
         self._base = [self._syncs - ln.rx1 for ln in self.links]
         self._late_armed = False
+        # the loop's reading of the bus starts before the last cycle, not after: the
+        # listener thread stops at its next frame or its cycle (0.1 s), and the first
+        # read came that much later (3.5-11 ms on the virtual bus; 1.4-2.9 ms now)
+        self.intake.to_loop()
         self._one_fresh_cycle(timeout_s)
 
     def _one_fresh_cycle(self, timeout_s: float) -> None:
@@ -418,6 +421,7 @@ class Canopen402(MotionDriver):
         self._send_all(self._cw, zero=True)
         t0 = time.monotonic()
         while any(ln.rx1 == n for ln, n in zip(self.links, before, strict=True)):
+            self.intake.drain()          # in the loop's mode, nobody else reads now
             if time.monotonic() - t0 > timeout_s:
                 silent = [ln.axis.node_id for ln, n in zip(self.links, before, strict=True)
                           if ln.rx1 == n]

@@ -4,10 +4,12 @@ The valve is one bit of output byte 0x6200:1, sent by RPDO1 (event-driven, at on
 the jaw switch, where one is wired, one bit of input byte 0x6000:1, received by TPDO1
 on each SYNC (the motion driver on the same bus sends it). configure() checks the
 device type (profile 401), sets the producer heartbeat and writes the PDO mapping,
-reading each value back; activate() starts the node. Without a feedback input the
-jaws are taken to follow the valve after `switch_time_s`. Once active, its frames
-are taken off the bus by the control loop in read() (`receive: loop`, the default;
-`thread`: canopen's listener thread, as while commissioning), as in `canopen402`.
+reading each value back; activate() starts the node. A module whose heartbeat is not
+heard for `heartbeat_timeout_ms` (default 3 × `heartbeat_ms`) is a fault of read().
+Without a feedback input the jaws are taken to follow the valve after `switch_time_s`.
+Once active, its frames are taken off the bus by the control loop in read()
+(`receive: loop`, the default; `thread`: canopen's listener thread, as while
+commissioning), as in `canopen402`.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ class Cia401Valve(GripperDriver):
                  bitrate: int = 1_000_000, node_id: int = 10, eds: str = "",
                  output_bit: int = 0, feedback_bit: int | None = None,
                  switch_time_s: float = 0.035, heartbeat_ms: int = 100,
+                 heartbeat_timeout_ms: int | None = None,
                  sdo_timeout_s: float = 0.3, stale_s: float = 0.1, base_dir: str | None = None,
                  bus_options: dict | None = None, receive: str = "loop",
                  frames_per_tick: int = 16):
@@ -54,7 +57,12 @@ class Cia401Valve(GripperDriver):
         self.mask = 1 << output_bit
         self.fb_mask = None if feedback_bit is None else 1 << feedback_bit
         self.switch_s = float(switch_time_s)
+        if not (isinstance(heartbeat_ms, int) and 1 <= heartbeat_ms <= 65535):
+            raise DriverConfigError(f"cia401: heartbeat_ms must be 1..65535 ms, not "
+                                    f"{heartbeat_ms!r}")
         self.heartbeat_ms = heartbeat_ms
+        self.hb_timeout_s = (heartbeat_timeout_ms or 3 * heartbeat_ms) / 1000.0
+        self._hb_seen = 0.0      # the module's last heartbeat (or the activation)
         self.sdo_timeout_s = sdo_timeout_s
         self.stale_s = stale_s
         self.network = None
@@ -91,6 +99,7 @@ class Cia401Valve(GripperDriver):
             sdo.write_pdo(node, 0x1400, 0x1600, 0x200 + nid, [(0x6200, 1, 8)], 255)
             sdo.write_pdo(node, 0x1800, 0x1A00, 0x180 + nid, [(0x6000, 1, 8)], 1)
             net.subscribe(0x180 + nid, self._on_tpdo)
+            net.subscribe(0x700 + nid, self._on_heartbeat)
         except BaseException:
             net.disconnect()
             self.network = None
@@ -98,12 +107,16 @@ class Cia401Valve(GripperDriver):
         self._rpdo = can.Message(arbitration_id=0x200 + self.node_id, data=bytearray(1),
                                  is_extended_id=False)
 
+    def _on_heartbeat(self, can_id, data, timestamp) -> None:
+        self._hb_seen = time.monotonic()
+
     def _on_tpdo(self, can_id, data, timestamp) -> None:
         if data:
             self._inputs = (time.monotonic(), data[0])
 
     def on_activate(self) -> None:
         self.node.nmt.state = "OPERATIONAL"
+        self._hb_seen = max(self._hb_seen, time.monotonic())
         self.intake.to_loop()
 
     def on_deactivate(self) -> None:
@@ -141,6 +154,11 @@ class Cia401Valve(GripperDriver):
             failed = intake.drain()
             if failed is not None:
                 s.fault = f"I/O module's frames not received: {failed}"
+        if time.monotonic() - self._hb_seen > self.hb_timeout_s:
+            # without a jaw switch nothing else would show that the valve's commands
+            # reach no one (a module unplugged, powered off)
+            s.fault = (f"I/O module's heartbeat not heard for "
+                       f"{self.hb_timeout_s * 1e3:.0f} ms")
         s.t_s = t
         s.commanded_closed = self._cmd
         if self.fb_mask is not None:

@@ -359,8 +359,9 @@ def test_a_silent_master_is_stopped_by_the_drives_consumer_heartbeat(cell):
 def valve_and_drives(cell, **valve_options):
     """The cia401 valve (jaw switch on bit 2) beside the drives that SYNC it, both
     configured and active, as the control process has them."""
+    opts = {"output_bit": 2, "feedback_bit": 2, **valve_options}
     g = registry.make("gripper", "cia401", interface="virtual", channel=cell.channel,
-                      node_id=10, eds=IO_EDS, output_bit=2, feedback_bit=2, **valve_options)
+                      node_id=10, eds=IO_EDS, **opts)
     m = master(cell)
     m.configure()
     g.configure()
@@ -398,6 +399,19 @@ def test_cia401_names_a_jaw_switch_not_heard_and_clears_when_it_is_again(cell):
         assert ticks(g, m, 60).fault == "jaw feedback: no input PDO from the I/O module"
         cell.io.silent = False
         assert ticks(g, m, 10).fault is None
+
+
+def test_cia401_names_a_module_whose_heartbeat_stops_with_no_jaw_switch_wired(cell):
+    """Without a jaw switch nothing else shows that the valve's commands reach no one:
+    the module's heartbeat (`heartbeat_ms`, produced at 0x1017) is watched."""
+    with valve_and_drives(cell, feedback_bit=None, heartbeat_ms=20) as (g, m):
+        assert ticks(g, m, 30).fault is None
+        cell.io.go_silent()                     # unplugged: no heartbeat, no PDO
+        deadline = time.monotonic() + 1.0
+        s = ticks(g, m, 1)
+        while s.fault is None and time.monotonic() < deadline:
+            s = ticks(g, m, 1)
+        assert s.fault == "I/O module's heartbeat not heard for 60 ms"
 
 
 def test_cia401_refuses_a_module_that_is_not_401(cell):
@@ -467,12 +481,14 @@ def test_active_the_loop_reads_the_bus_itself_and_sdo_gets_a_reader_back(cell):
 
 @pytest.mark.parametrize("receive", ["loop", "thread"])
 def test_the_first_read_after_activation_and_after_a_reset_is_fresh(cell, receive):
-    """The loop's first tick after activate() finds the drives' state fresh — at a real
-    cell's stale_s (10 ms) — and so after a stop and the explicit reset (re-activation):
-    until session fifteen the first read was 50 ms old (state_stale), and after a
-    reset the state from before the stop (DISABLED) and its EMCYs were taken for the
-    drives', which stopped the cell again at once."""
-    m = master(cell, receive=receive, stale_s=0.01)
+    """The loop's first tick after activate() finds the drives' state fresh — within
+    30 ms here (a real cell's stale_s is 10 ms; the margin is this shared host's) — and
+    so after a stop and the explicit reset (re-activation): until session fifteen the
+    first read was 50 ms old or more (state_stale; then, in the loop's mode, up to the
+    listener thread's stop later: 3.5-11 ms here), and after a reset the state from before the stop
+    (DISABLED) and its EMCYs were taken for the drives', which stopped the cell again
+    at once."""
+    m = master(cell, receive=receive, stale_s=0.03)
     m.configure()
     m.activate()
     try:

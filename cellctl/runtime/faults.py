@@ -39,7 +39,8 @@ CELL_FAULTS: dict[str, str] = {
     "stop_requested": "a software stop was requested",
     "driver_error": "a driver raised an error in its cyclic part",
     "gripper_fault": ("the gripper's driver reported a fault: the valve output not sent, "
-                      "the jaw switch's input missing, the I/O module's frames not received"),
+                      "the jaw switch's input missing, the I/O module's heartbeat or "
+                      "frames not received"),
     "cycle_timeout": "a cable did not leave the cell within production.cycle_timeout_s",
     "start_not_taken": ("the control process did not begin a new cable within "
                         "production.cable_start_timeout_s"),
