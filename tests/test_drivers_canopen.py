@@ -300,7 +300,9 @@ def test_emcy_storm_keeps_memory_bounded_and_each_tick_short(cell):
         deadline = time.monotonic() + 2.0
         while m.links[2].emcy_count < 500 and time.monotonic() < deadline:
             cycle(m, 1, tau=(0.0, 0.0, 0.0))
-        assert m.links[2].emcy_count == 500
+        # all 500 taken (a drive's own EMCY may follow: on a loaded host one saw the
+        # master's heartbeat late while the storm was worked through, 0x8130)
+        assert m.links[2].emcy_count >= 500
         assert len(m.emcy_log) == 32
         s = cycle(m, 3, tau=(1.0, 1.0, 10.0))
         assert s.faults & MotionFault.EMERGENCY
