@@ -40,12 +40,9 @@ class SimMotion(MotionDriver):
         w = self.cell.world
         if w is None:
             raise DriverStateError("motion driver 'sim': no cable loaded")
-        d = w.data
         s = self._state
         s.t_s = w.t
-        s.q = d.qpos[0:3].tolist()          # lists of floats: no tuple built per tick
-        s.qd = d.qvel[0:3].tolist()
-        s.tau_nm = d.actuator_force.tolist()   # as applied, after ctrlrange
+        s.q, s.qd, s.tau_nm = w.arm_lists()   # lists of floats: no tuple built per tick
         s.faults = self._faults
         return s
 

@@ -88,6 +88,13 @@ class SimWorld:
                          for i in range(n)]
         self._eq_groove = [m.equality(f"groove{i}").id for i in range(n)]
         self._eq_hand = [m.equality(f"hand{i}").id for i in range(n)]
+        # Views of MjData's fixed-size arrays, made once: every attribute access of
+        # MjData builds a new numpy view (~0.5 µs), and these are read each millisecond.
+        d = self.data
+        self._arm_q, self._arm_qd = d.qpos[0:3], d.qvel[0:3]
+        self._arm_tau, self._ctrl = d.actuator_force, d.ctrl
+        self._tool_xy = d.site_xpos[self._tool, 0:2]
+        self._eq_on = d.eq_active
         self.hands: list[Hand] = []
         self.reset()
 
@@ -102,7 +109,8 @@ class SimWorld:
         d.qpos[0:3] = arm.ik(home[0], home[1], self.cfg.controller.z_work_m)
         d.eq_active[:] = 0
         mujoco.mj_forward(self.model, d)
-        self._solve = _LastSolve(d)
+        self._solve_layouts: dict[bytes, tuple[int, ...]] = {}
+        self._solve = _LastSolve(self._eq_on, d, self._solve_layouts)
         self.t = 0.0
         self.gripper.reset()
         self.grooves.reset()
@@ -128,8 +136,13 @@ class SimWorld:
     def arm_state(self) -> tuple[np.ndarray, np.ndarray]:
         return self.data.qpos[0:3].copy(), self.data.qvel[0:3].copy()
 
+    def arm_lists(self) -> tuple[list[float], list[float], list[float]]:
+        """(q, q̇, τ as applied after ctrlrange) of the arm's three axes, as plain lists:
+        the motion driver's read, each millisecond."""
+        return self._arm_q.tolist(), self._arm_qd.tolist(), self._arm_tau.tolist()
+
     def write_torque(self, tau) -> None:
-        self.data.ctrl[:] = tau
+        self._ctrl[:] = tau
 
     def write_gripper(self, close: bool) -> None:
         self.gripper.command(self.t, bool(close))
@@ -226,18 +239,18 @@ class SimWorld:
         holding force), or — held over the pads — turned between them (the couple
         beyond what friction over a pad's length resists, μN·L/4: the second point
         is let go, and the wire pivots where it is held, as an end caught at its tip)."""
-        d = self.data
-        if d.eq_active[self._eq_grip[i]]:
+        on = self._eq_on
+        if on[self._eq_grip[i]]:
             return self._planar_force(self._eq_grip[i]) > hold_n
         a, b = self._eq_pads[i]
         fa = self._planar_force_xy(a)
-        if not d.eq_active[b]:
+        if not on[b]:
             return math.hypot(*fa) > hold_n
         fb = self._planar_force_xy(b)
         if math.hypot(fa[0] + fb[0], fa[1] + fb[1]) > hold_n:
             return True
         if 0.5 * math.hypot(fa[0] - fb[0], fa[1] - fb[1]) > 0.25 * hold_n:
-            d.eq_active[b] = 0
+            on[b] = 0
         return False
 
     # ---- one physics step ----------------------------------------------------------
@@ -245,9 +258,9 @@ class SimWorld:
         d = self.data
         t = self.t
         # the last solve's constraint rows, before this step's events switch any on or off
-        self._solve = _LastSolve(d)
+        self._solve = _LastSolve(self._eq_on, d, self._solve_layouts)
         # plain floats: this runs every millisecond (the tips are read only when needed)
-        tx, ty = d.site_xpos[self._tool, 0:2].tolist()
+        tx, ty = self._tool_xy.tolist()
         px, py = self._tool_prev
         self._tool_speed = math.hypot(tx - px, ty - py) / self.dt
         self._tool_prev = (tx, ty)
@@ -317,37 +330,49 @@ class SimWorld:
 class _LastSolve:
     """The constraint forces of MuJoCo's last solve, read once a step: each access to an
     MjData array builds a new view (about a microsecond), and the clamp's and grooves'
-    checks read rows of three of them for every held or seated wire each millisecond
-    (a sixth of a simulated tick went there).
+    checks read rows of them for every held or seated wire each millisecond.
 
-    MuJoCo puts equality rows first, three per active connect in id order, so a
-    constraint's rows are found by counting the active ones before it — as they were
-    in that solve; the type/id check guards the assumption, and a constraint not in it
-    (switched on since) has no force."""
+    Where a constraint's rows sit in the solve depends only on which constraints were
+    active in it (MuJoCo puts the equality rows first, in id order), so they are
+    searched for once per set of active constraints and kept in `layouts`, the world's
+    cache. The set is taken as in that solve: this step's events change it after. A
+    constraint that was not in the solve (switched on since) has no force."""
 
-    __slots__ = ("_active", "_d", "_first_row", "_force", "_id", "_nefc", "_type")
+    __slots__ = ("_d", "_force", "_key", "_layouts", "_rows")
+    MAX_LAYOUTS = 256   # distinct sets of active constraints kept (a few dozen in a run)
 
-    def __init__(self, d):
+    def __init__(self, eq_active, d, layouts: dict):
         self._d = d
-        self._active = d.eq_active.tolist()   # as in that solve: this step's events change it
-        self._first_row: list[int] | None = None   # read on the first check, if any
+        self._key = eq_active.tobytes()
+        self._layouts = layouts
+        self._rows: tuple[int, ...] | None = None   # looked up on the first check, if any
+        self._force = None
 
-    def _read(self) -> None:
-        rows, r = [], 0
-        for active in self._active:
-            rows.append(r)
-            r += 3 * active
+    def _layout(self) -> tuple[int, ...]:
+        rows = self._layouts.get(self._key)
+        if rows is None:
+            if len(self._layouts) >= self.MAX_LAYOUTS:
+                self._layouts.clear()
+            rows = self._layouts[self._key] = self._locate()
+        return rows
+
+    def _locate(self) -> tuple[int, ...]:
+        """Per equality constraint, the first of its force rows in the solve (-1: none)."""
         d = self._d
-        self._first_row = rows
-        self._nefc = d.nefc
-        self._type, self._id, self._force = d.efc_type, d.efc_id, d.efc_force
+        is_eq = d.efc_type == EQUALITY
+        ids = d.efc_id
+        rows = []
+        for eq in range(len(self._key)):
+            found = np.flatnonzero(is_eq & (ids == eq))
+            rows.append(int(found[0]) if len(found) >= 2 else -1)
+        return tuple(rows)
 
     def planar_xy(self, eq: int) -> tuple[float, float]:
-        if self._first_row is None:
-            self._read()
-        r = self._first_row[eq]
+        if self._rows is None:
+            self._rows = self._layout()
+            self._force = self._d.efc_force
+        r = self._rows[eq]
+        if r < 0:
+            return 0.0, 0.0
         f = self._force
-        if r + 1 < self._nefc and self._type[r] == EQUALITY and self._id[r] == eq:
-            return float(f[r]), float(f[r + 1])
-        rows = np.flatnonzero((self._type == EQUALITY) & (self._id == eq))
-        return (float(f[rows[0]]), float(f[rows[1]])) if len(rows) >= 2 else (0.0, 0.0)
+        return float(f[r]), float(f[r + 1])
