@@ -57,8 +57,17 @@ SW_STATES = {
     "FAULT REACTION ACTIVE": (0x4F, 0x0F), "FAULT": (0x4F, 0x08),
 }
 SW_FAULT = 0x0008
+SW_OP_ENABLED_MASK, SW_OP_ENABLED = SW_STATES["OPERATION ENABLED"]
 MODE_CST = 10
 SYNC_RING = 512
+# MotionFault's bits as ints, for read's per-tick checks
+_DRIVE_FAULT, _HEARTBEAT_LOST = int(MotionFault.DRIVE_FAULT), int(MotionFault.HEARTBEAT_LOST)
+_STATE_STALE, _EMERGENCY = int(MotionFault.STATE_STALE), int(MotionFault.EMERGENCY)
+_DISABLED, _BAD_FRAME = int(MotionFault.DISABLED), int(MotionFault.BAD_FRAME)
+# the flags that trip the drives (quick stop, then torque off); a stale state alone
+# only stops the cell through the supervisor
+_TRIPS = int(MotionFault.DRIVE_FAULT | MotionFault.HEARTBEAT_LOST | MotionFault.BUS_ERROR
+             | MotionFault.EMERGENCY | MotionFault.DISABLED | MotionFault.BAD_FRAME)
 
 # CiA 301/402 emergency error codes (the upper byte names the class)
 EMCY_CLASSES = {
@@ -547,16 +556,17 @@ class Canopen402(MotionDriver):
                 self.tripped |= MotionFault.BUS_ERROR
         now = time.monotonic()
         s = self._state
-        flags = self.tripped
+        # plain ints in the loop: an IntFlag operation costs ~1 µs, an int's a few ns
+        flags = int(self.tripped)
         q, qd = [0.0] * 3, [0.0] * 3
         oldest = now
         active = self.state.value == "active"
         for i, link in enumerate(self.links):
             p1, p2, hb = link.tpdo1, link.tpdo2, link.hb
             if link.bad_frames:
-                flags |= MotionFault.BAD_FRAME
+                flags |= _BAD_FRAME
             if p1 is None:
-                flags |= MotionFault.STATE_STALE
+                flags |= _STATE_STALE
                 continue
             t1, sw, pos, _tq = p1
             # the sample's time is that of the SYNC it answers; the state is carried
@@ -573,25 +583,24 @@ class Canopen402(MotionDriver):
                 if ahead > 0.0:
                     q[i] += qd[i] * ahead
             if sw & SW_FAULT:
-                flags |= MotionFault.DRIVE_FAULT
-            elif active and state_name(sw) != "OPERATION ENABLED":
-                flags |= MotionFault.DISABLED
+                flags |= _DRIVE_FAULT
+            elif active and sw & SW_OP_ENABLED_MASK != SW_OP_ENABLED:
+                flags |= _DISABLED
             if hb is None or now - hb[0] > self.hb_timeout_s:
-                flags |= MotionFault.HEARTBEAT_LOST
+                flags |= _HEARTBEAT_LOST
             if link.emcy_count:
-                flags |= MotionFault.EMERGENCY
+                flags |= _EMERGENCY
         s.t_s = t
         s.q, s.qd = tuple(q), tuple(qd)
         s.age_s = now - oldest
         if s.age_s > self.stale_s:
-            flags |= MotionFault.STATE_STALE
+            flags |= _STATE_STALE
         s.late_cycles = self.late_cycles
-        s.faults = flags
-        if active and flags & (MotionFault.DRIVE_FAULT | MotionFault.HEARTBEAT_LOST
-                               | MotionFault.BUS_ERROR | MotionFault.EMERGENCY
-                               | MotionFault.DISABLED | MotionFault.BAD_FRAME) and not self.tripped:
+        if flags != s.faults:
+            s.faults = MotionFault(flags)
+        if active and flags & _TRIPS and not self.tripped:
             # quick stop on every drive from now on (write sends it), then torque off
-            self.tripped = flags
+            self.tripped = s.faults
         return s
 
     @property
