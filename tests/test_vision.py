@@ -532,6 +532,22 @@ def test_sightings_held_back_far_off_do_not_keep_the_old_place_fresh():
     assert est.predict(12 / 60)[0][0] == pytest.approx([531.0, 535.0])
 
 
+def test_a_place_seen_only_every_other_frame_is_not_taken_for_a_jump():
+    """A wire that moved is seen where it went frame after frame; a far place read on
+    frames between which the wire was not seen at all is a misreading (unseen cable
+    72459: White read 110 px off its tip on three frames of five while the jaws closed
+    on it, taken for its tip and carried by a wrong offset)."""
+    est = TipEstimator(1, 1 / 60, stale_frames=6)
+    est.update(0.0, [[680.0, 664.0]])
+    nan = [math.nan, math.nan]
+    for k in range(1, 12):
+        est.update(k / 60, [[577.0, 629.0] if k % 2 else nan])
+    assert est.pos[0] == pytest.approx([680.0, 664.0])     # kept where it was seen
+    for k in range(12, 15):                                 # three in a row: it moved
+        est.update(k / 60, [[577.0, 629.0]])
+    assert est.pos[0] == pytest.approx([577.0, 629.0])
+
+
 def _carrying(est, t_end, tip_at, at_jaws_every=0, misread=None):
     """The gripper moving at 1000 px/s; a frame every 17 ms, 15 ms old, giving
     `tip_at(t)` (a sighting in the jaws every `at_jaws_every` frames, a misread

@@ -140,6 +140,13 @@ class TipEstimator:
         a, b = self.alpha, self.beta
         for i, (zx, zy) in enumerate(tips):
             if not (math.isfinite(zx) and math.isfinite(zy)):
+                # a frame that did not see the wire breaks a jump's run: a wire that
+                # moved is seen where it went frame after frame, and a place seen only
+                # every other frame is a misreading (unseen cable 72459: White, never
+                # seen since the first frame, was read 110 px off its tip on three
+                # frames out of five while the jaws closed on it; taken for its tip, it
+                # was carried by an offset 5.5 mm wrong and released off its groove)
+                self._jump[i] = None
                 continue
             jaws = bool(at_jaws is not None and at_jaws[i])
             if i == self.carrier:
