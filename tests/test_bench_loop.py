@@ -23,6 +23,8 @@ def test_bench_loop_prints_both_loops_with_the_same_keys():
     assert d["bench"] == "loop" and keys <= set(d["python"]) and keys <= set(d["c"])
     assert d["ticks"]["python"] > 500 and d["ticks"]["c"] == 2000
     assert d["compute_us"]["median"] is not None
+    # every cable of a working cell is done: a stopped cell's ticks would be in the figures
+    assert d["cables_not_done"] == [], d["cables_not_done"]
 
 
 @pytest.mark.skipif(shutil.which("cc") is None, reason="no C compiler (cc)")

@@ -135,7 +135,18 @@ def run(config_path: str | None, duration_s: float = 10.0, environ=None,
         "ticks": {"python": int(h["late_hist"].sum()), "c": int(c_late.sum())},
         "sched_fifo": {"python": py_fifo, "c": c_fifo},
         "cables_done": len(cables), "vision": cfg.sim.service_vision,
+        "cables_not_done": _not_done(svc.records),
     }
+
+
+def _not_done(records) -> list[dict]:
+    """The cables that ended otherwise than done — but the one the bench's own stop
+    ended: a fault that stops the cell leaves the loop ticking stopped (a read, nothing
+    else) for the rest of the run, and its figures are then not those of a working
+    cell."""
+    return [{"seed": r.seed, "outcome": r.outcome, "fault": r.fault}
+            for r in records if r.outcome != "done"
+            and not (r.outcome == "stopped" and r.fault in (None, "stop_requested"))]
 
 
 def run_hil(config_path: str | None = None, scenario: str = "exp1", seed: int = 0) -> dict:
@@ -243,6 +254,13 @@ def render(res: dict) -> str:
     rows = [("python", res["python"], res["period_jitter"]["python"])]
     if res["c"] is not None:
         rows.append(("c", res["c"], res["period_jitter"]["c"]))
+    bad = res.get("cables_not_done") or []
+    if bad:
+        head += ("\nnot done: " + ", ".join(f"seed {b['seed']} {b['outcome']}"
+                                             f"{' (' + b['fault'] + ')' if b['fault'] else ''}"
+                                             for b in bad)
+                 + " — a cell fault leaves the loop ticking stopped: those ticks are in the "
+                   "figures below")
     return "\n".join([
         head,
         "wake-up lateness after the absolute deadline",
