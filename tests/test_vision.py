@@ -858,6 +858,31 @@ def test_an_unsure_tip_steady_in_one_place_counts_for_a_seated_wire():
     assert not any(alternating(0.40))   # two places above the floor: neither is steady
 
 
+def test_a_seated_wire_still_seen_in_its_groove_under_others_is_not_counted_out():
+    """A wire does not end in two places: while a seated wire is seen at its groove
+    running under the wires over it, an unsure place read elsewhere on the frames
+    between is not it (unseen cables 72795, 73036: White called out by its body's bend,
+    read 70 px off at 0.45, and released 3 mm off its groove until `reseat_limit`). An
+    uncovered sighting at the groove, which an empty groove's edges may give, stops
+    nothing."""
+    from cellctl.vision.pipeline import SteadySightings, WireTip
+
+    groove = (538.0, 610.0)
+    far = WireTip("white", 572.0, 665.0, True, 0.45)
+
+    def promoted(at_groove, frames=40):
+        steady = SteadySightings(1, min_confidence=0.5, grooves_px=[groove])
+        out = []
+        for k in range(frames):
+            tip = at_groove if (at_groove is not None and k % 2) else far
+            out.append(math.isfinite(steady.rows([tip], [True], [True])[0][0]))
+        return any(out)
+
+    assert promoted(None)                      # seen only out there: called out, as before
+    assert not promoted(WireTip("white", 543.0, 605.0, True, 0.25, covered=True))
+    assert promoted(WireTip("white", 543.0, 605.0, True, 0.25, covered=False))
+
+
 def test_a_seated_wire_seen_steady_far_from_its_groove_counts_from_a_lower_floor():
     """Unseen cables 62100, 62126: a wire pulled out and lying still where its end
     meets the fixture's edge read 0.24-0.30, under the 0.35 floor, and the cell went

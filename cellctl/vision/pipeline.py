@@ -839,6 +839,7 @@ class SteadySightings:
         self.floor = floor
         self.grooves_px = None if grooves_px is None else np.asarray(grooves_px, float)
         self.far2 = far_px * far_px
+        self.near2 = (0.5 * far_px) ** 2   # a seated wire's end seen this near: in its groove
         self.far_floor = far_floor
         self.frames = frames            # 0.2 s at 60 fps
         self.radius2 = radius_px * radius_px
@@ -856,6 +857,19 @@ class SteadySightings:
         at = self._at[i]
         return (self._count[i] > 0 and at is not None
                 and (at[0] - x) ** 2 + (at[1] - y) ** 2 > off_px * off_px)
+
+    def _still_in_groove(self, i: int, t: WireTip, seated) -> bool:
+        """A seated wire seen at its groove running under the wires laid over it: a
+        wire does not end in two places, so an unsure place counted elsewhere is not
+        it (unseen cables 72795, 73036: White seen in its groove at 0.22-0.27, covered,
+        and on the frames between read at its body's bend 70 px off at 0.45 by the
+        whole-frame search; counted, it was called out, re-grasped and released 3 mm
+        off until `reseat_limit`). Only a covered sighting: an empty groove's own
+        edges may read as a dark wire's end, but not as one running under another."""
+        if seated is None or not seated[i] or self.grooves_px is None or not t.covered:
+            return False
+        gx, gy = self.grooves_px[i]
+        return (t.x - gx) ** 2 + (t.y - gy) ** 2 <= self.near2
 
     def _floor(self, i: int, t: WireTip, seated) -> float:
         """The confidence above which wire i's sighting t counts."""
@@ -885,7 +899,7 @@ class SteadySightings:
         held_to_sure = list(strict) if lost_track is None else [
             bool(s) and not lost for s, lost in zip(strict, lost_track, strict=True)]
         for i, t in enumerate(tips):
-            if not t.visible or t.at_gripper:
+            if not t.visible or t.at_gripper or self._still_in_groove(i, t, seated):
                 self._at[i], self._count[i] = None, 0
                 continue
             at = self._at[i]
