@@ -154,7 +154,8 @@ class Cia401Valve(GripperDriver):
             failed = intake.drain()
             if failed is not None:
                 s.fault = f"I/O module's frames not received: {failed}"
-        if time.monotonic() - self._hb_seen > self.hb_timeout_s:
+        now = time.monotonic()
+        if now - self._hb_seen > self.hb_timeout_s:
             # without a jaw switch nothing else would show that the valve's commands
             # reach no one (a module unplugged, powered off)
             s.fault = (f"I/O module's heartbeat not heard for "
@@ -163,7 +164,7 @@ class Cia401Valve(GripperDriver):
         s.commanded_closed = self._cmd
         if self.fb_mask is not None:
             inp = self._inputs
-            if inp is None or time.monotonic() - inp[0] > self.stale_s:
+            if inp is None or now - inp[0] > self.stale_s:
                 s.fault = "jaw feedback: no input PDO from the I/O module"
             else:
                 s.closed = bool(inp[1] & self.fb_mask)

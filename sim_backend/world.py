@@ -338,12 +338,13 @@ class _LastSolve:
     cache. The set is taken as in that solve: this step's events change it after. A
     constraint that was not in the solve (switched on since) has no force."""
 
-    __slots__ = ("_d", "_force", "_key", "_layouts", "_rows")
+    __slots__ = ("_d", "_force", "_key", "_layouts", "_n", "_rows")
     MAX_LAYOUTS = 256   # distinct sets of active constraints kept (a few dozen in a run)
 
     def __init__(self, eq_active, d, layouts: dict):
         self._d = d
         self._key = eq_active.tobytes()
+        self._n = len(eq_active)
         self._layouts = layouts
         self._rows: tuple[int, ...] | None = None   # looked up on the first check, if any
         self._force = None
@@ -362,7 +363,7 @@ class _LastSolve:
         is_eq = d.efc_type == EQUALITY
         ids = d.efc_id
         rows = []
-        for eq in range(len(self._key)):
+        for eq in range(self._n):
             found = np.flatnonzero(is_eq & (ids == eq))
             rows.append(int(found[0]) if len(found) >= 2 else -1)
         return tuple(rows)
