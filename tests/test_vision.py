@@ -792,6 +792,21 @@ def test_a_wire_under_another_at_a_slant_is_followed_to_its_end():
     assert 135.0 <= ex <= 155.0 and 245.0 <= ey <= 270.0      # Red's end, not (145, 177)
 
 
+def test_a_wire_seen_only_beyond_a_cover_is_followed_away_from_the_sheath():
+    """Unseen cable 73367, at home: Red pulled out of its groove by an operator lies
+    under Green and White from the sheath on, and is seen only in two pieces beyond
+    White, 23 and 38 cells from the exit, joined across the cover. The search from the
+    far piece walked back along them towards the exit and, its straight-line offset
+    counted too, was the longer: Red was read at the near piece's back end under
+    White (a covered end, 0.23) 80 px from its tip, and the cell went home with it
+    out. Only the start nearest the exit of a joined chain is tried."""
+    from cellctl.vision.wire_end import free_end
+
+    mask, start, cover = _recorded_mask("red_pulled_out_beyond_white.npz")
+    (ex, ey), _back = free_end(mask, start, cover)
+    assert 228.0 <= ex <= 245.0 and 45.0 <= ey <= 60.0       # Red's tip, not (145, 101)
+
+
 def test_an_end_seen_only_as_a_stub_is_unsure():
     """Cable 51089: seated Red under Green laid over it showed a stub of 2 radii above
     Green; its axis came from the stub's outline (80° off), the tip 12 px into the

@@ -36,7 +36,7 @@ import math
 import cv2
 import numpy as np
 from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import dijkstra
+from scipy.sparse.csgraph import connected_components, dijkstra
 from scipy.spatial import cKDTree
 
 CELL = 4            # mask px per cell of the coarse grid the free end is searched on
@@ -239,6 +239,27 @@ def _longest_path(graph, pts, starts, d2, cover):
     return best
 
 
+def _nearest_per_chain(graph, starts, d2) -> list:
+    """Of the starts (cell, piece members) whose pieces the bridges join into one
+    chain, only the one nearest the sheath exit: a wire that comes out from under
+    cover runs on away from the exit, so its chain begins where it lies nearest. From
+    a piece farther along, the search would walk back along the chain towards the
+    exit, its straight-line offset counted as well, and end there (unseen cable
+    73367: Red pulled out of its groove onto the fixture, seen in two pieces beyond
+    White; the longer path started at the far piece and ended at the near one's back
+    end under White, a covered end 80 px from the tip; the cell went home with Red
+    out)."""
+    if len(starts) < 2:
+        return starts
+    _n, chain = connected_components(graph, directed=False)
+    nearest: dict[int, tuple] = {}
+    for start in starts:
+        c = int(chain[start[0]])
+        if c not in nearest or d2[start[0]] < d2[nearest[c][0]]:
+            nearest[c] = start
+    return [s for s in starts if nearest[int(chain[s[0]])] is s]
+
+
 def _pooled(m: np.ndarray) -> np.ndarray:
     """The mask on the coarse grid: a cell is set where a quarter of it is."""
     c = CELL
@@ -346,7 +367,8 @@ def free_end(m: np.ndarray, start_xy, cover: np.ndarray | None = None
     best = _longest_path(graph, pts, near, d2, None)
     if best is None or best[0] < MIN_PATH_CELLS:
         reached = _reached_under_cover(core, cover_cells, (sx, sy))
-        best = _longest_path(graph, pts, far_off, d2, reached) or best
+        best = _longest_path(graph, pts, _nearest_per_chain(graph, far_off, d2), d2,
+                             reached) or best
     if best is None:
         return None
     _length, last, pred = best
