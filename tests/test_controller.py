@@ -286,6 +286,51 @@ def test_a_wire_found_off_its_groove_inside_its_region_is_the_target_not_home(cf
     assert np.allclose(out.x_o, wires[2], atol=0.5)    # x_o on it, not blended
 
 
+def test_a_wire_let_go_short_of_its_groove_and_read_in_its_region_band_stays_the_target(cfg):
+    """White slips out of the jaws on its way and is let go; later it is read 24-26 px
+    from its groove, in eq. (7)'s transition band (a_i 0.40-0.83 from frame to frame).
+    Left to eq. (7), x_o blended it with Green, the dominant term flipped between them
+    and the gripper grasped neither — unseen cable 73620 timed out so. Having strayed
+    out of the region since it was let go, it is not aligned (a_i = 1) until seated."""
+    from cellctl.control.weights import region_sigma
+
+    c = TwoLevelController.from_config(cfg)
+    g = c.grooves_px
+    wires = g.astype(float)                          # Red first seen in its groove
+    for i, off in ((1, (-150.0, -40.0)), (2, (-160.0, 60.0)), (3, (-170.0, 90.0))):
+        wires[i] = g[i] + off                        # the others loose
+    clock = iter(range(10**6))
+
+    def run(steps, q, closed):
+        out, events = None, []
+        for _ in range(steps):
+            out = c.step(next(clock) * 0.001, q, np.zeros(3), wires, closed)
+            if out.event is not None:
+                events.append(out.event)
+        return out, events
+
+    at_white = c.robot.q_at_pixel(wires[1], 0.002)
+    run(60, at_white, False)
+    out, events = run(60, at_white, True)
+    assert (Decision.GRASPED, 1) in events and c.held_wire == 1
+    wires[1] = g[1] + (-250.0, -150.0)               # out of the jaws
+    out, events = run(80, at_white, True)
+    assert (Decision.LOST_GRIP, 1) in events
+    run(60, at_white, False)                         # the jaws open: let go
+    u = np.array([0.6, -0.8])
+    k = cfg.controller
+    a_far, _ = region_sigma(26.2 ** 2, k.delta_II_px, k.kappa_II)
+    a_near, _ = region_sigma(24.3 ** 2, k.delta_II_px, k.kappa_II)
+    assert a_near < 0.5 < a_far < 1.0                # both in the band, either side of ½
+    targets = []
+    for step in range(200):
+        wires[1] = g[1] + u * (26.2 if (step // 17) % 2 == 0 else 24.3)
+        out, _ = run(1, at_white, False)
+        targets.append(out.target)
+    assert set(targets[40:]) == {1}
+    assert out.a[1] == 1.0 and not c.seated[1]
+
+
 def test_a_carry_that_does_not_move_lets_the_wire_go_to_grasp_it_again(ctrl, cfg):
     """The jaws shut on Red and the arm blocked (it does not move whatever the torque):
     after `stall_s` at rest far from x_o the wire is let go as a lost grip and grasped

@@ -489,14 +489,20 @@ class TwoLevelController:
         aligned (`off_groove`) counts as not aligned (HOLD: a_i = 1) until it is seated
         again: else home is reached with it out (a_i = 0), or x_o stays between it and
         home for ever (0 < a_i < ½: unseen cable 50169 parked 25 px short of home for
-        17 s, Green's end read 23 px from its groove)."""
+        17 s, Green's end read 23 px from its groove). A wire let go short of its
+        groove that strayed out of eq. (7)'s region (`strayed`, cellctl.control.grip)
+        is not aligned either, unless its groove is blocked or it is deferred."""
         seq, g, seen = self.seq, self._a_gate, self._seen
         dII2 = self._dII * self._dII
         for i in range(self.n_wires):
             unseen_home = not seen[i] and (seq.seated[i] or self._near_groove(i, dII2))
             if seq.hold[i] or seq.off_groove[i]:
                 g[i] = HOLD
-            elif self._blocked[i] or seq.defer[i] or unseen_home:
+            elif self._blocked[i] or seq.defer[i]:
+                g[i] = SKIP
+            elif seq.strayed[i]:
+                g[i] = HOLD
+            elif unseen_home:
                 g[i] = SKIP
             else:
                 g[i] = FREE

@@ -48,6 +48,12 @@ class GripSequencer:
         # seated, then seen off its groove by the seat check while eq. (7) still calls it
         # aligned: not aligned until it is seated again (the controller's a-gate)
         self.off_groove = [False] * self.n
+        # let go before it was seated (to re-align another, or lost), until grasped
+        # again; and of those, seen since outside eq. (7)'s region around its groove
+        # (a_j above ½ for escape_window_s): not aligned until seated (`_strays`)
+        self.dropped = [False] * self.n
+        self.strayed = [False] * self.n
+        self.stray_since: list[float | None] = [None] * self.n
         self.seen = [False] * self.n
         self.all_seen = False
         self.lost_since: float | None = None
@@ -78,6 +84,7 @@ class GripSequencer:
         if i is not None:
             self.grip_ok[i] = False
             self.hold[i] = False
+            self.dropped[i] = not self.seated[i]
         self.held = None
         self.grip = False
         for j in range(self.n):
@@ -136,7 +143,32 @@ class GripSequencer:
                 self.escape_since[j] = None
         if found is not None:
             self._mark_escaped(found, off_groove=st.raw_a[found] <= 0.5)
+        self._strays(t, st)
         return found
+
+    def _strays(self, t: float, st: CompositeState) -> None:
+        """Latch `strayed` for a wire not seated and not held whose a_j has stayed
+        above ½ for escape_window_s. Such a wire was let go near its groove (to
+        re-align another, or lost) and is not aligned whatever eq. (7) later makes of
+        its tip: left to eq. (7), a tip read in its region's transition band (a_j
+        between 0.4 and 0.9 from frame to frame) made x_o a blend of it and the next
+        wire, the dominant term flipped between them every few frames, and the gripper
+        grasped neither (unseen cable 73620: White let go 9 px from its groove to
+        re-align Red, later read 24-29 px off; the cable timed out after 16 s)."""
+        win = self.cfg.escape_window_s
+        for j in range(self.n):
+            if not self.dropped[j] or self.strayed[j]:
+                self.stray_since[j] = None
+                continue
+            if st.raw_a[j] > 0.5:
+                since = self.stray_since[j]
+                if since is None:
+                    self.stray_since[j] = t
+                elif t - since >= win:
+                    self.strayed[j] = True
+                    self.switches += 1
+            else:
+                self.stray_since[j] = None
 
     def _mark_escaped(self, j: int, off_groove: bool) -> None:
         self.seated[j] = False
@@ -217,6 +249,7 @@ class GripSequencer:
         if t - self.t_mark >= cfg.close_time_s and gripper_closed:
             self.grip_ok[i] = True
             self.hold[i] = True
+            self.dropped[i] = self.strayed[i] = False
             self.lost_track[i] = False
             self.switches += 1
             self.phase = Phase.MANIPULATE
