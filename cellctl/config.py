@@ -248,6 +248,9 @@ class LoopConfig(_Strict):
     # ... and no doubt counts only on frames exposed this long after home or later (the
     # vision may run behind the loop; cellctl.runtime.verdict)
     home_settle_s: Annotated[float, Field(ge=0, le=1)] = 0.0
+    # ... and it must last this long without a break (a doubt that lapses for one frame
+    # between two readings of a wire lying out is still a doubt; cellctl.runtime.verdict)
+    home_clear_s: Annotated[float, Field(ge=0, le=1)] = 0.05
 
 
 class ApiConfig(_Strict):

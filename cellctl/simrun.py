@@ -79,7 +79,7 @@ def run(cfg: CellConfig, scenario: str, recipe_name: str | None = None, seed: in
     tr = Trace()
     wires = FeedWires(feed, est, _tracer(tr, ctrl, world) if trace else None, doubts)
     loop = build_sim_loop(cfg, ctrl, cell, wires)
-    verdict = HomeVerdict(cfg.loop.home_doubt_wait_s, cfg.loop.home_settle_s)
+    verdict = HomeVerdict.from_config(cfg)
     tally = _tick_cable(loop, ctrl, world, verdict, cfg.sim.max_time_s, realtime)
     summary = {
         "scenario": scenario, "seed": seed, "recipe": recipe.name,

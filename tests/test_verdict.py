@@ -33,6 +33,24 @@ def test_a_doubt_holds_the_cable_until_it_clears_and_one_that_outlasts_the_wait_
     assert not v.overdue(9.0, doubt=True) and not v.done(9.0, doubt=False)
 
 
+def test_no_doubt_must_last_the_clear_time_without_a_break():
+    """Unseen cable 74166: Black lying out near the image's edge was read at two places
+    by turns, each starting its count again, and the doubt lapsed for one frame between
+    — the cable was done with Black out. No doubt counts only once it has lasted
+    `loop.home_clear_s` (0.05 s by default) without a break."""
+    from cellctl.config import load_config
+
+    v = HomeVerdict.from_config(load_config(None))
+    assert v.clear_s == 0.05
+    v.decided(2.0, home=True)
+    frame = 1 / 60
+    for k in range(12):                             # a doubt that lapses every third frame
+        assert not v.done(2.0 + k * frame, doubt=k % 3 != 1)
+    t = 2.0 + 12 * frame
+    assert not v.done(t, doubt=False) and not v.done(t + 0.049, doubt=False)
+    assert v.done(t + 0.051, doubt=False)
+
+
 def test_an_escape_at_home_takes_the_cable_up_again():
     v = HomeVerdict(max_wait_s=0.6)
     v.decided(2.0, home=True)

@@ -101,7 +101,7 @@ class ControlProcess:
         self.origin = time.monotonic()      # t = 0 of the devices' clock (not simulated)
         self.cmds = CommandReader(ch.cmd_control)
         self.book = CableBook()
-        self.verdict = HomeVerdict(cfg.loop.home_doubt_wait_s, cfg.loop.home_settle_s)
+        self.verdict = HomeVerdict.from_config(cfg)
         self.t = 0.0
         self.frame_period = 1.0 / cfg.camera.fps
         self.next_frame_t = 0.0

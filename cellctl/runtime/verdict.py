@@ -23,6 +23,12 @@ while the arm still hid the wire. So the absence of doubt counts only once the v
 has delivered frames exposed from `settle_s` (`loop.home_settle_s`) after eq. (8) went
 home on; the cell in one process (`cellctl sim`, `bench cycle`) is judged the same way,
 rather than by the simulator's truth.
+
+Nor is one frame without doubt: it must last `clear_s` (`loop.home_clear_s`, three
+frames at 60 fps). Black pulled out of the jaws and lying near the image's edge was
+read at two places 17-19 px apart frame about frame, once sure; each reading started
+its count again (cellctl.vision.pipeline.SteadySightings), the doubt lapsed for the
+one frame between, and the cable was done with Black out (unseen cable 74166).
 """
 
 from __future__ import annotations
@@ -32,27 +38,40 @@ from collections.abc import Sequence
 
 
 class HomeVerdict:
-    def __init__(self, max_wait_s: float, settle_s: float = 0.0):
+    def __init__(self, max_wait_s: float, settle_s: float = 0.0, clear_s: float = 0.0):
         self.max_wait_s = max_wait_s
         self.settle_s = settle_s
+        self.clear_s = clear_s
         self.since: float | None = None     # when eq. (8) last went home
+        self.clear_since: float | None = None   # no doubt on settled frames since
+
+    @classmethod
+    def from_config(cls, cfg) -> HomeVerdict:
+        lp = cfg.loop
+        return cls(lp.home_doubt_wait_s, lp.home_settle_s, lp.home_clear_s)
 
     def reset(self) -> None:
-        self.since = None
+        self.since = self.clear_since = None
 
     def decided(self, t: float, home: bool) -> None:
         """A decision of the sequencer: home starts the wait, any other ends it."""
         self.since = t if home else None
+        self.clear_since = None
 
     def done(self, t: float, doubt: bool, t_exposed: float = math.inf) -> bool:
         """At home, with no doubt left on frames exposed `settle_s` after home or later
-        (`t_exposed`: the newest delivered frame's exposure); with no wait configured,
-        at once, doubt or not."""
+        (`t_exposed`: the newest delivered frame's exposure), for `clear_s` without a
+        break; with no wait configured, at once, doubt or not."""
         if self.since is None:
             return False
         if self.max_wait_s <= 0.0:
             return True
-        return not doubt and t_exposed >= self.since + self.settle_s
+        if doubt or t_exposed < self.since + self.settle_s:
+            self.clear_since = None
+            return False
+        if self.clear_since is None:
+            self.clear_since = t
+        return t - self.clear_since >= self.clear_s
 
     def overdue(self, t: float, doubt: bool) -> bool:
         """At home, with a doubt not resolved within max_wait_s: the doubted wires are
