@@ -59,7 +59,11 @@ def test_one_loop_gives_the_same_events_as_before(cfg, name):
     when a seated wire seen out in the open came to count as escaped while the gripper
     works by its groove (Red's escape seen sooner: every event 11-15 ms earlier), and
     when a cable in one process came to end on the service's verdict at home, once a
-    frame exposed after home is in (same events, cycle times 17-28 ms later)."""
+    frame exposed after home is in (same events, cycle times 17-28 ms later), and when
+    no doubt at home came to count only after `loop.home_clear_s` without a break and a
+    wire let go short of its groove that strays out of its region came to be the
+    target until seated (session seventeen: every cycle time 50 ms later; random2's
+    White, let go to re-align, grasped again 91 ms later and the rest alike after it)."""
     scenario, seed = (name, 0) if name.startswith("exp") else ("random", int(name[6:]))
     s = run(cfg, scenario, seed=seed).summary
     assert s["events"] == GOLDEN[name]["events"]
