@@ -143,7 +143,6 @@ class GripSequencer:
                 self.escape_since[j] = None
         if found is not None:
             self._mark_escaped(found, off_groove=st.raw_a[found] <= 0.5)
-        self._strays(t, st)
         return found
 
     def _strays(self, t: float, st: CompositeState) -> None:
@@ -204,7 +203,7 @@ class GripSequencer:
         `pushing`: the last tick's torque was at its limit on some axis.
 
         First the bookkeeping every phase shares (wires seen for the first time, seated
-        wires that escaped), then the phase's own step."""
+        wires that escaped, let-go wires that strayed), then the phase's own step."""
         if not self.all_seen:
             self._first_sightings(known, st)
         # Escapes need a_j above ½ for escape_window_s (30 ms): a look every 4 steps
@@ -214,6 +213,7 @@ class GripSequencer:
         if escaped is None and (self._esc_tick >= 4 or self.phase is Phase.MANIPULATE):
             self._esc_tick = 0
             escaped = self._escapes(t, st, x, y, wires, grooves)
+            self._strays(t, st)
         event = (Decision.ESCAPED, escaped) if escaped is not None else None
         at_rest = speed <= self.cfg.rest_speed_px_s
         ph = self.phase
