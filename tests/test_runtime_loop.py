@@ -63,7 +63,10 @@ def test_one_loop_gives_the_same_events_as_before(cfg, name):
     no doubt at home came to count only after `loop.home_clear_s` without a break and a
     wire let go short of its groove that strays out of its region came to be the
     target until seated (session seventeen: every cycle time 50 ms later; random2's
-    White, let go to re-align, grasped again 91 ms later and the rest alike after it)."""
+    White, let go to re-align, grasped again 91 ms later and the rest alike after it),
+    and when a carried wire seen lying still at one place came to be predicted there
+    (session eighteen: exp2's Green, slipped out of the jaws, grasped again 66 ms
+    sooner, random2's White 48 ms sooner; the same events)."""
     scenario, seed = (name, 0) if name.startswith("exp") else ("random", int(name[6:]))
     s = run(cfg, scenario, seed=seed).summary
     assert s["events"] == GOLDEN[name]["events"]

@@ -548,19 +548,19 @@ def test_a_place_seen_only_every_other_frame_is_not_taken_for_a_jump():
     assert est.pos[0] == pytest.approx([577.0, 629.0])
 
 
-def _carrying(est, t_end, tip_at, at_jaws_every=0, misread=None):
-    """The gripper moving at 1000 px/s; a frame every 17 ms, 15 ms old, giving
+def _carrying(est, t_end, tip_at, at_jaws_every=0, misread=None, speed=1000.0):
+    """The gripper moving at `speed` px/s; a frame every 17 ms, 15 ms old, giving
     `tip_at(t)` (a sighting in the jaws every `at_jaws_every` frames, a misread
     (t0, t1, xy) far off)."""
     n = 0
     for k in range(int(t_end * 1000)):
         t = k * 0.001
-        est.record_gripper(t, 400.0 + 1000.0 * t, 300.0, 1000.0, 0.0)
+        est.record_gripper(t, 400.0 + speed * t, 300.0, speed, 0.0)
         if k % 17 == 0 and k >= 17:
             tc = t - 0.015
             n += 1
             jaws = at_jaws_every and n % at_jaws_every == 0
-            z = [400.0 + 1000.0 * tc, 300.0] if jaws else list(tip_at(tc))
+            z = [400.0 + speed * tc, 300.0] if jaws else list(tip_at(tc))
             if misread is not None and misread[0] <= tc <= misread[1]:
                 z, jaws = list(misread[2]), False
             est.update(tc, [z], None, [jaws])
@@ -921,3 +921,108 @@ def test_a_seated_wire_seen_steady_far_from_its_groove_counts_from_a_lower_floor
     assert not any(given(far, 0.3, covered=True))
     assert not any(given(far, 0.3, seated=False))   # a loose wire: the floor as before
     assert not any(given((560.0, 690.0), 0.3))      # 39 px off: a sliver may lie there
+
+
+class _Posed:
+    """The world as one frame of a closed-loop run saw it (wire shapes in metres on the
+    table, the tool's image point, the jaws), recorded from that run, for the renderer:
+    the frame is drawn again in its cable's scene without running the cable up to it."""
+
+    def __init__(self, path: Path):
+        d = np.load(path)
+        self.seed = int(d["seed"])
+        self._wires = [d[f"wire{i}"] for i in range(len(d["tips_px"]))]
+        self.n_wires = len(self._wires)
+        self._tool = d["tool_px"]
+        self.gripper_closed = bool(d["closed"])
+        self.tips = d["tips_px"]
+
+    def wire_points_xy(self, i: int) -> np.ndarray:
+        return self._wires[i]
+
+    def tool_px(self) -> np.ndarray:
+        return self._tool.copy()
+
+
+def _posed_frame(cfg, name: str):
+    """(world, frame, a fresh detector) for a recorded pose of a `random` cable,
+    drawn in that cable's scene as `cellctl sim random` draws it."""
+    from cellctl.simrun import scene_style, sim_detector
+
+    world = _Posed(Path(__file__).parent / "data" / name)
+    recipe = cfg.load_recipe()
+    layout = build("random", cfg, recipe, world.seed).layout
+    r = CameraRenderer(cfg, recipe, layout, seed=world.seed,
+                       style=scene_style(cfg, recipe, "random", world.seed))
+    return world, r.render(world, 0.0), sim_detector(cfg, recipe, r)
+
+
+def test_a_wire_leaving_its_window_across_a_corner_is_not_read_short_there(cfg):
+    """Unseen cable 74898: Black, out of its groove, was tracked around the groove; it
+    left the window across its corner, whose sliver of wire is too narrow to count as
+    wire, and its piece seemed to end there, on the dark fixture's edge: read 57 px
+    short of its tip, grasped there, carried with its tip 3 mm beyond the jaws and
+    released off its groove until `reseat_limit`. A piece ending within a wire's
+    radius of an open side runs on: the wire is looked for on the whole frame."""
+    world, f, det = _posed_frame(cfg, "black_out_across_the_window_corner.npz")
+    det.detect(f.image)
+    predicted = np.array(world.tips, float)
+    predicted[3] = cfg.load_recipe().wires[3].groove_px     # seated, as the loop says
+    tip = det.detect(f.image, predicted=predicted, gripper_px=world.tool_px())[3]
+    assert 3 in det.last_reacquired
+    assert tip.visible and math.hypot(tip.x - world.tips[3][0], tip.y - world.tips[3][1]) < 3.0
+
+
+def test_a_held_wire_left_lying_where_it_was_is_seen_there(cfg):
+    """Unseen cable 75094: the jaws shut on Black's end also caught White, lost and
+    unseen under Black, and carried it; Black, reported in the jaws all the while, lay
+    where it was (0.94 on the whole frame). The held wire is looked for on the whole
+    frame every few frames; seen sure where it was before the jaws shut and clear of
+    them, it is reported there, and tracked there on the next frames."""
+    from cellctl.vision.pipeline import HELD_LOOK_EVERY
+
+    world, f, det = _posed_frame(cfg, "black_left_lying_white_carried.npz")
+    g = world.tool_px()
+    lying = world.tips[3]
+    assert math.hypot(*(lying - g)) > 80.0
+    first = det.detect(f.image, gripper_px=g)[3]     # before: seen where it lies
+    assert math.hypot(first.x - lying[0], first.y - lying[1]) < 3.0
+    predicted = np.array(world.tips, float)
+    predicted[3] = g                                   # the jaws carry it, says the loop
+    got = [det.detect(f.image, predicted=predicted, gripper_px=g, held=3)[3]
+           for _ in range(HELD_LOOK_EVERY + 3)]
+    seen = [k for k, t in enumerate(got) if not t.at_gripper]
+    assert seen and seen[0] <= HELD_LOOK_EVERY
+    assert all(not t.at_gripper and math.hypot(t.x - lying[0], t.y - lying[1]) < 3.0
+               for t in got[seen[0]:])
+
+
+def test_a_held_wire_taken_up_is_still_reported_in_the_jaws(cfg):
+    """The look for a held wire left lying does not move a wire the jaws did take up:
+    its end, seen before the grasp far from where the jaws now are, is gone from there."""
+    from cellctl.vision.pipeline import HELD_LOOK_EVERY
+
+    world, f, det = _posed_frame(cfg, "black_left_lying_white_carried.npz")
+    g = world.tool_px()
+    det.detect(f.image, gripper_px=g)
+    predicted = np.array(world.tips, float)
+    predicted[1] = g      # White is the one in the jaws
+    got = [det.detect(f.image, predicted=predicted, gripper_px=g, held=1)[1]
+           for _ in range(HELD_LOOK_EVERY + 3)]
+    assert all(t.at_gripper for t in got)
+
+
+def test_a_carried_wire_seen_lying_still_is_predicted_where_it_lies():
+    """Moving jaws did not take the wire up: its sightings stay at one image point
+    while their offset from the jaws changes by more than the gate every frame, so no
+    slip is ever confirmed. Three sightings at one place: predicted there, and not as
+    carried (the exported state has no carried offset)."""
+    est = TipEstimator(1, 1 / 60)
+    est.set_carrier(0)
+    lies = (560.0, 420.0)
+    seen = lambda tc: (400.0 + 2400.0 * tc, 300.0) if tc < 0.05 else lies   # noqa: E731
+    _carrying(est, 0.3, seen, speed=2400.0)
+    pos, _ = est.predict(0.3)
+    assert pos[0] == pytest.approx(list(lies), abs=1.0)
+    flat = [0.0] * 2
+    assert est.export_state(list(flat), list(flat), [0.0], [0.0])[3] == 0.0

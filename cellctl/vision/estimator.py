@@ -86,6 +86,9 @@ class TipEstimator:
         self.offset = [0.0, 0.0]
         self._offset_ok = False
         self._jaws_disagree = 0   # at-jaws sightings in a row against an offset clear of them
+        # [x, y, count]: the carried wire's sightings beyond the gate at one image place
+        self._lying: list | None = None
+        self._left = False   # the carried wire was seen lying still: not carried after all
         self._gk = 0
         self._g_now = (0.0, 0.0, 0.0, 0.0, 0.0)
 
@@ -102,6 +105,8 @@ class TipEstimator:
             self.carrier = wire
             self._offset_ok = False
             self._jaws_disagree = 0
+            self._lying = None
+            self._left = False
             g = None if t is None else self._gripper_at(t)
             if g is None and self._gk:
                 g = self._g_now[1:3]
@@ -147,9 +152,11 @@ class TipEstimator:
                 # frames out of five while the jaws closed on it; taken for its tip, it
                 # was carried by an offset 5.5 mm wrong and released off its groove)
                 self._jump[i] = None
+                if i == self.carrier:
+                    self._lying = None
                 continue
             jaws = bool(at_jaws is not None and at_jaws[i])
-            if i == self.carrier:
+            if i == self.carrier and not self._left:
                 g = self._gripper_at(t_capture)
                 if g is not None:
                     self._update_carried(i, t_capture, zx, zy, g, jaws)
@@ -203,6 +210,31 @@ class TipEstimator:
             return True
         return False
 
+    def _lying_confirmed(self, x: float, y: float) -> bool:
+        """A sighting of the carried wire beyond the gate at image point (x, y): True
+        once `confirm_frames` in a row agree on that place while the jaws move on. A
+        wire the jaws did not take up lies still; its offset from moving jaws changes
+        every frame and is never confirmed as a slip is (unseen cable 75094)."""
+        j = self._lying
+        if j is None or (x - j[0]) ** 2 + (y - j[1]) ** 2 > self.gate ** 2:
+            self._lying = [x, y, 1]
+            return False
+        j[0], j[1], j[2] = x, y, j[2] + 1
+        if j[2] >= self.confirm:
+            self._lying = None
+            return True
+        return False
+
+    def _leave_lying(self, i: int, t: float, x: float, y: float) -> None:
+        """The carried wire lies still at (x, y): predicted there from now on, not with
+        the jaws, until the gripper lets go (set_carrier); the controller finds its tip
+        out of the jaws' reach and takes it again where it lies."""
+        self._left = True
+        self._jump[i] = None
+        p, v = self.pos[i], self.vel[i]
+        p[0], p[1], v[0], v[1] = x, y, 0.0, 0.0
+        self.t_meas[i] = self.t_seen[i] = t
+
     def _update_carried(self, i: int, t: float, zx: float, zy: float, g, at_jaws: bool
                         ) -> None:
         """A sighting of the held wire: the offset from the jaws, filtered (module
@@ -216,10 +248,18 @@ class TipEstimator:
                 self._offset_ok = True
             elif (ox - off[0]) ** 2 + (oy - off[1]) ** 2 <= self.gate * self.gate:
                 self._jump[i] = None
+                self._lying = None
                 off[0] += self.alpha * (ox - off[0])
                 off[1] += self.alpha * (oy - off[1])
-            elif self._jump_confirmed(i, ox, oy):
-                off[0], off[1] = ox, oy
+            else:
+                # confirmed at one offset from the jaws (it slipped and moves with them)
+                # or at one place in the image (it was never taken up: it lies there)
+                slipped = self._jump_confirmed(i, ox, oy)
+                if self._lying_confirmed(zx, zy):
+                    self._leave_lying(i, t, zx, zy)
+                    return
+                if slipped:
+                    off[0], off[1] = ox, oy
         elif not self._offset_ok:
             return      # in the jaws, but where in them is not known yet
         elif off[0] * off[0] + off[1] * off[1] > self.clear_of_jaws2:
@@ -250,7 +290,7 @@ class TipEstimator:
                 op[0] = op[1] = math.nan
                 ov[0] = ov[1] = 0.0
                 continue
-            if i == self.carrier and self._offset_ok:
+            if i == self.carrier and self._offset_ok and not self._left:
                 tg, gx, gy, gxd, gyd = self._g_now
                 dt = t - tg   # the gripper was recorded after the last control step
                 op[0] = gx + gxd * dt + self.offset[0]
@@ -280,7 +320,8 @@ class TipEstimator:
             t_meas[i] = max(self.t_meas[i], -1e9)
             t_seen[i] = max(self.t_seen[i], -1e9)
         carrier = -1 if self.carrier is None else self.carrier
-        return carrier, self.offset[0], self.offset[1], 1.0 if self._offset_ok else 0.0
+        carried = self._offset_ok and not self._left    # else predicted where it lies
+        return carrier, self.offset[0], self.offset[1], 1.0 if carried else 0.0
 
     def load_state(self, pos, vel, t_meas, t_seen, carrier: int, offset_x: float,
                    offset_y: float, offset_ok: bool, dirs=None) -> None:

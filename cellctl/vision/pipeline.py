@@ -62,6 +62,9 @@ LOST_SEARCH_EVERY = 4           # frames between whole-frame searches for a wire
 # frames between whole-frame searches for a wire tracked to an end under another wire,
 # when no other wire needs one (a search for another takes it along at once)
 COVERED_SEARCH_EVERY = 24
+# frames between whole-frame looks for the wire in the shut jaws, to see it has not
+# been left lying where it was (WireDetector._left_behind): a carry lasts 15-25 frames
+HELD_LOOK_EVERY = 6
 # the most an end found apart from the sheath, where the path from it stopped at the
 # wire's root, can have: below what counts for a wire seen before (SteadySightings)
 ROOTLESS_CONFIDENCE = 0.19
@@ -127,6 +130,7 @@ class WireDetector:
         self._missed_at: list[int | None] = [None] * n   # whole-frame search, not found
         self._covered_searched = [-COVERED_SEARCH_EVERY] * n  # frame of the last look
         self._out_beyond: list[int | None] = [None] * n   # followed: last seen there (frame)
+        self._held_looked = -HELD_LOOK_EVERY   # frame of the last look for the held wire
         self._memo: list[WindowMemo | None] = [None] * n   # the last tracking window's tip
         self.timing_ms: dict[str, float] = {}
         self._sheath_at: int | None = None   # the frame the sheath exit was located on
@@ -139,6 +143,7 @@ class WireDetector:
         self._missed_at = [None] * len(self._missed_at)
         self._covered_searched = [-COVERED_SEARCH_EVERY] * len(self._covered_searched)
         self._out_beyond = [None] * len(self._out_beyond)
+        self._held_looked = -HELD_LOOK_EVERY
         self._memo = [None] * len(self._memo)
         self._sheath_at = None
         self.sheath_box_px = None    # the next cable's sheath lies elsewhere
@@ -197,11 +202,17 @@ class WireDetector:
                 tips[i] = WireTip(self.colors.wires[i].name, None, None, False, 0.0)
             todo = []
         recheck = self._covered_due(tips, searching=bool(todo))
+        behind = self._held_look_due(tips, held, searching=bool(todo or recheck))
         t1 = time.perf_counter()
-        if todo or recheck:
+        if todo or recheck or behind:
             if predicted is None:
                 self._sheath_at = None
-            full = self._reacquire(image, todo + recheck, g)
+            full = self._reacquire(image, todo + recheck + behind, g)
+            if behind:
+                self._held_looked = self._frame_no
+                if self._left_behind(held, full[held], gripper_px):
+                    tips[held] = full[held]
+                    self._out_beyond[held] = self._frame_no   # followed there
             for i in todo:
                 tips[i] = full[i]
                 found = full[i].visible and not full[i].at_gripper
@@ -212,7 +223,7 @@ class WireDetector:
                     tips[i] = full[i]
                     if full[i].confidence >= self.keep_confidence:
                         self._out_beyond[i] = self._frame_no   # followed: _follow_out_beyond
-        self.last_reacquired = sorted(todo + recheck)
+        self.last_reacquired = sorted(todo + recheck + behind)
         tips = [WireTip(t.color, None, None, False, 0.0) if t.at_gripper and i != held else t
                 for i, t in enumerate(tips)]
         if gripper_px is not None:
@@ -297,6 +308,43 @@ class WireDetector:
             return False
         far = 2.0 * self.wire_width_px
         return (found.x - covered.x) ** 2 + (found.y - covered.y) ** 2 > far * far
+
+    def _held_look_due(self, tips: list[WireTip | None], held: int | None,
+                       searching: bool) -> list[int]:
+        """[held] when the wire in the shut jaws, reported at them, is due a look on the
+        whole frame: along with a search for another wire, else every HELD_LOOK_EVERY
+        frames. The jaws cover a held tip; only the whole frame shows the wire still
+        lying where it was, not taken up (`_left_behind`)."""
+        if held is None:
+            return []
+        t = tips[held]
+        if t is None or not t.at_gripper:
+            return []
+        if searching or self._frame_no - self._held_looked >= HELD_LOOK_EVERY:
+            return [held]
+        return []
+
+    def _left_behind(self, held: int, found: WireTip, gripper_px) -> bool:
+        """Whether the whole-frame look found the held wire still lying where it was
+        seen before the jaws shut: sure, clear of the gripper, and within two wire
+        widths of that last sighting. The jaws then hold another wire, or nothing
+        (unseen cable 75094: White, lost and unseen under Black, its end 10 px from
+        Black's, was caught by jaws shut on Black's end, carried into Black's groove
+        and released there; Black, reported in the jaws all the while, was seen lying
+        where it was at 0.94 by the whole frame, then taken to its taken groove again
+        and again until `reseat_limit`)."""
+        seen = self._seen[held]
+        if (seen is None or gripper_px is None or not found.visible or found.at_gripper
+                or found.confidence < self.keep_confidence):
+            return False
+        sx, sy = seen[0], seen[1]
+        if self.lens is not None:      # the sighting is kept in pinhole px, found is raw
+            sx, sy = self.lens.distort([(sx, sy)])[0]
+        near = 2.0 * self.wire_width_px
+        clear = self.near_gripper_px
+        return ((found.x - sx) ** 2 + (found.y - sy) ** 2 <= near * near
+                and (found.x - gripper_px[0]) ** 2 + (found.y - gripper_px[1]) ** 2
+                > clear * clear)
 
     def _search_due(self, i: int) -> bool:
         """Whether wire i is due a whole-frame search: found by the last one, or not
@@ -689,10 +737,15 @@ class WireDetector:
         if len(end.band_xs) == 0:
             return None
         bx, by = end.band_xs.mean(), end.band_ys.mean()
-        # the wire runs on past the window's edge: the tip is not in this window
-        gaps = [d for d, side in ((bx, left), (by, top), (ww - 1 - bx, right),
-                                  (wh - 1 - by, bottom)) if side]
-        if gaps and min(gaps) < 1.5:
+        # The wire runs on past the window's edge: the tip is not in this window. Within
+        # a wire's radius of the edge, not only on it: where the wire leaves across a
+        # corner, the sliver of it left in the window is too narrow for wire_evidence,
+        # and the piece seems to end a radius short of the edge (unseen cable 74898:
+        # Black, out of its groove, tracked around the groove and read 57 px short of
+        # its tip where it left the dark fixture; grasped there, carried with its tip
+        # 3 mm beyond the jaws, released off its groove six times)
+        if _near_open_side(bx, by, ww, wh, open_sides, 1.5) or _near_open_side(
+                end.tx, end.ty, ww, wh, open_sides, r):
             return None
         conf = end.fill
         if g is not None:
@@ -707,6 +760,15 @@ class WireDetector:
             conf *= COVERED_END_CONFIDENCE
         return WireTip(name, scale * (end.tx + ox) + off, scale * (end.ty + oy) + off, True,
                        conf, ux=end.ux, uy=end.uy, covered=covered)
+
+
+def _near_open_side(x: float, y: float, ww: int, wh: int, open_sides, margin: float
+                    ) -> bool:
+    """(x, y) lies within `margin` of one of the window's open sides (left, top,
+    right, bottom: those that are not the image's own edges)."""
+    left, top, right, bottom = open_sides
+    return ((left and x < margin) or (top and y < margin)
+            or (right and ww - 1 - x < margin) or (bottom and wh - 1 - y < margin))
 
 
 def _others_than(masks: list[np.ndarray], i: int) -> np.ndarray:
