@@ -286,14 +286,12 @@ def test_a_wire_found_off_its_groove_inside_its_region_is_the_target_not_home(cf
     assert np.allclose(out.x_o, wires[2], atol=0.5)    # x_o on it, not blended
 
 
-def test_a_wire_let_go_short_of_its_groove_and_read_in_its_region_band_stays_the_target(cfg):
-    """White slips out of the jaws on its way and is let go; later it is read 24-26 px
-    from its groove, in eq. (7)'s transition band (a_i 0.40-0.83 from frame to frame).
-    Left to eq. (7), x_o blended it with Green, the dominant term flipped between them
-    and the gripper grasped neither — unseen cable 73620 timed out so. Having strayed
-    out of the region since it was let go, it is not aligned (a_i = 1) until seated."""
-    from cellctl.control.weights import region_sigma
-
+def _white_let_go(cfg, lies_off_groove_px=None):
+    """A controller whose White slipped out of the jaws on its way and was let go; the
+    others loose, Red first seen in its groove. Lost far from the jaws, White is read
+    `lies_off_groove_px` from its groove from the jaws' opening on (None: where it was
+    lost). (controller, run(steps, q, closed), the wires to set, the grooves, q on
+    White's grasp point)."""
     c = TwoLevelController.from_config(cfg)
     g = c.grooves_px
     wires = g.astype(float)                          # Red first seen in its groove
@@ -311,12 +309,26 @@ def test_a_wire_let_go_short_of_its_groove_and_read_in_its_region_band_stays_the
 
     at_white = c.robot.q_at_pixel(wires[1], 0.002)
     run(60, at_white, False)
-    out, events = run(60, at_white, True)
+    _, events = run(60, at_white, True)
     assert (Decision.GRASPED, 1) in events and c.held_wire == 1
     wires[1] = g[1] + (-250.0, -150.0)               # out of the jaws
-    out, events = run(80, at_white, True)
+    _, events = run(80, at_white, True)
     assert (Decision.LOST_GRIP, 1) in events
+    if lies_off_groove_px is not None:
+        wires[1] = g[1] + np.asarray(lies_off_groove_px, float)
     run(60, at_white, False)                         # the jaws open: let go
+    return c, run, wires, g, at_white
+
+
+def test_a_wire_let_go_short_of_its_groove_and_read_in_its_region_band_stays_the_target(cfg):
+    """White slips out of the jaws on its way and is let go; later it is read 24-26 px
+    from its groove, in eq. (7)'s transition band (a_i 0.40-0.83 from frame to frame).
+    Left to eq. (7), x_o blended it with Green, the dominant term flipped between them
+    and the gripper grasped neither — unseen cable 73620 timed out so. Having strayed
+    out of the region since it was let go, it is not aligned (a_i = 1) until seated."""
+    from cellctl.control.weights import region_sigma
+
+    c, run, wires, g, at_white = _white_let_go(cfg)
     u = np.array([0.6, -0.8])
     k = cfg.controller
     a_far, _ = region_sigma(26.2 ** 2, k.delta_II_px, k.kappa_II)
@@ -329,6 +341,28 @@ def test_a_wire_let_go_short_of_its_groove_and_read_in_its_region_band_stays_the
         targets.append(out.target)
     assert set(targets[40:]) == {1}
     assert out.a[1] == 1.0 and not c.seated[1]
+
+
+@pytest.mark.parametrize("off_px, strays", [(23.0, True), (10.0, False)])
+def test_a_wire_let_go_and_read_beyond_the_seat_check_in_its_region_is_the_target(
+        cfg, off_px, strays):
+    """Green, let go at its groove as White escaped, was read 23 px off: beyond the
+    seat check, yet a_i < ½ by eq. (7). x_o stayed between it and home, home was never
+    reached at rest and unseen cable 75037 timed out. A wire let go that lies beyond
+    the seat check is not aligned (the target, a_i = 1) until seated, as a seated wire
+    read there would be called out; one read within it is left to eq. (7)."""
+    from cellctl.control.weights import region_sigma
+
+    c, run, _, _, at_white = _white_let_go(cfg, np.array([0.6, -0.8]) * off_px)
+    k = cfg.controller
+    a_eq7, _ = region_sigma(off_px ** 2, k.delta_II_px, k.kappa_II)
+    assert a_eq7 < 0.5 and (off_px > k.grip.seat_check_px) == strays
+    outs = [run(1, at_white, False)[0] for _ in range(200)]
+    assert c.seq.strayed[1] == strays
+    if strays:
+        assert {o.target for o in outs[40:]} == {1} and outs[-1].a[1] == 1.0
+    else:
+        assert outs[-1].a[1] == pytest.approx(a_eq7, abs=0.05)    # eq. (7)'s own
 
 
 def test_a_carry_that_does_not_move_lets_the_wire_go_to_grasp_it_again(ctrl, cfg):

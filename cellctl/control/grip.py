@@ -145,21 +145,28 @@ class GripSequencer:
             self._mark_escaped(found, off_groove=st.raw_a[found] <= 0.5)
         return found
 
-    def _strays(self, t: float, st: CompositeState) -> None:
+    def _strays(self, t: float, st: CompositeState, wires: list, grooves: list) -> None:
         """Latch `strayed` for a wire not seated and not held whose a_j has stayed
-        above ½ for escape_window_s. Such a wire was let go near its groove (to
-        re-align another, or lost) and is not aligned whatever eq. (7) later makes of
-        its tip: left to eq. (7), a tip read in its region's transition band (a_j
-        between 0.4 and 0.9 from frame to frame) made x_o a blend of it and the next
-        wire, the dominant term flipped between them every few frames, and the gripper
-        grasped neither (unseen cable 73620: White let go 9 px from its groove to
-        re-align Red, later read 24-29 px off; the cable timed out after 16 s)."""
+        above ½, or whose tip has stayed farther than `seat_check_px` from its groove,
+        for escape_window_s. Such a wire was let go near its groove (to re-align
+        another, or lost) and is not aligned whatever eq. (7) later makes of its tip:
+        left to eq. (7), a tip read in its region's transition band (a_j between 0.4
+        and 0.9 from frame to frame) made x_o a blend of it and the next wire, the
+        dominant term flipped between them every few frames, and the gripper grasped
+        neither (unseen cable 73620: White let go 9 px from its groove to re-align
+        Red, later read 24-29 px off; the cable timed out after 16 s). Nor is one
+        beyond the seat check that eq. (7) counts in: x_o stayed between it and home,
+        home was never reached at rest and the cable timed out (unseen cable 75037:
+        Green let go at its groove as White escaped, read 23 px off, a_j below ½) —
+        what a wire seated there would have been called out for."""
         win = self.cfg.escape_window_s
         for j in range(self.n):
             if not self.dropped[j] or self.strayed[j]:
                 self.stray_since[j] = None
                 continue
-            if st.raw_a[j] > 0.5:
+            (wx, wy), (gx, gy) = wires[j], grooves[j]
+            off2 = (wx - gx) * (wx - gx) + (wy - gy) * (wy - gy)
+            if st.raw_a[j] > 0.5 or off2 > self.check_r2:
                 since = self.stray_since[j]
                 if since is None:
                     self.stray_since[j] = t
@@ -213,7 +220,7 @@ class GripSequencer:
         if escaped is None and (self._esc_tick >= 4 or self.phase is Phase.MANIPULATE):
             self._esc_tick = 0
             escaped = self._escapes(t, st, x, y, wires, grooves)
-            self._strays(t, st)
+            self._strays(t, st, wires, grooves)
         event = (Decision.ESCAPED, escaped) if escaped is not None else None
         at_rest = speed <= self.cfg.rest_speed_px_s
         ph = self.phase
