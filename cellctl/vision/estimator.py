@@ -200,30 +200,27 @@ class TipEstimator:
     def _jump_confirmed(self, i: int, x: float, y: float) -> bool:
         """A sighting of wire i beyond the gate, at (x, y): True once `confirm_frames`
         in a row agree on that place (within the gate of each other)."""
-        j = self._jump[i]
-        if j is None or (x - j[0]) ** 2 + (y - j[1]) ** 2 > self.gate ** 2:
-            self._jump[i] = [x, y, 1]
-            return False
-        j[0], j[1], j[2] = x, y, j[2] + 1
-        if j[2] >= self.confirm:
-            self._jump[i] = None
-            return True
-        return False
+        self._jump[i], confirmed = self._count_at(self._jump[i], x, y)
+        return confirmed
 
     def _lying_confirmed(self, x: float, y: float) -> bool:
         """A sighting of the carried wire beyond the gate at image point (x, y): True
         once `confirm_frames` in a row agree on that place while the jaws move on. A
         wire the jaws did not take up lies still; its offset from moving jaws changes
         every frame and is never confirmed as a slip is (unseen cable 75094)."""
-        j = self._lying
-        if j is None or (x - j[0]) ** 2 + (y - j[1]) ** 2 > self.gate ** 2:
-            self._lying = [x, y, 1]
-            return False
-        j[0], j[1], j[2] = x, y, j[2] + 1
-        if j[2] >= self.confirm:
-            self._lying = None
-            return True
-        return False
+        self._lying, confirmed = self._count_at(self._lying, x, y)
+        return confirmed
+
+    def _count_at(self, run: list | None, x: float, y: float) -> tuple[list | None, bool]:
+        """One more sighting at (x, y) for a run [x, y, count] of sightings that agree
+        within the gate: (the run now, whether it reached `confirm_frames`; a
+        confirmed run is spent, None)."""
+        if run is None or (x - run[0]) ** 2 + (y - run[1]) ** 2 > self.gate ** 2:
+            return [x, y, 1], False
+        run[0], run[1], run[2] = x, y, run[2] + 1
+        if run[2] >= self.confirm:
+            return None, True
+        return run, False
 
     def _leave_lying(self, i: int, t: float, x: float, y: float) -> None:
         """The carried wire lies still at (x, y): predicted there from now on, not with
