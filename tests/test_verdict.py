@@ -5,6 +5,8 @@ beyond the estimator's gate waiting for their confirmation."""
 import itertools
 import math
 
+import numpy as np
+
 from cellctl.runtime.verdict import HomeVerdict
 from cellctl.vision.estimator import TipEstimator
 from cellctl.vision.pipeline import SteadySightings, WireTip
@@ -139,19 +141,30 @@ def test_judge_calls_the_doubted_wires_out_when_overdue_and_is_done_on_fresh_fra
     assert v.judge(2.53, _Wires([], 2.5), ctrl)
 
 
-def test_the_loop_in_one_process_is_judged_as_the_service_is():
+def test_the_loop_in_one_process_is_judged_as_the_service_is(monkeypatch):
     """`cellctl sim` and `bench cycle` end a cable on the service's verdict, not on the
-    simulator's truth: with no wait at home (the verdict before session eleven),
-    unseen cable 1052 goes home with Black lying out on the fixture, and that is the
-    failure `done_with_wire_out` — the service did pass it on then — where the loop in
-    one process used to run on and re-grasp it."""
+    simulator's truth: Black, pulled out of its groove on the way home and hidden from
+    the camera, is not seen out, so the service passes the cable at home — and the loop
+    in one process ends there too, with the failure `done_with_wire_out`, where it used
+    to run on and re-grasp it. (Until session nineteen this took unseen cable 1052
+    with no wait at home, whose Black lay out unseen; the detector no longer misses it.)"""
     from cellctl.config import load_config
     from cellctl.simrun import run
+    from sim_backend import cell
+    from sim_backend.disturbances import CameraFault, Hand, Trigger
 
-    cfg = load_config(None)
-    no_wait = cfg.model_copy(update={"loop": cfg.loop.model_copy(
-        update={"home_doubt_wait_s": 0.0})})
-    s = run(no_wait, "random", None, 1052, vision="pipeline").summary
+    build = cell.build
+
+    def black_out_unseen(name, cfg, recipe, seed):
+        sc = build(name, cfg, recipe, seed)
+        black = recipe.colors.index("black")
+        sc.hands.append(Hand(black, (0.0, -0.004), Trigger(("seated", black), delay_s=0.15)))
+        sc.camera_faults.append(CameraFault("hide", Trigger(("seated", black), delay_s=0.15),
+                                            duration_s=2.0, wire=black))
+        return sc
+
+    monkeypatch.setattr(cell, "build", black_out_unseen)
+    s = run(load_config(None), "exp1", None, 0, vision="truth").summary
     assert not s["success"] and s["fault"] == "done_with_wire_out"
     homes = [e["t"] for e in s["events"] if e["kind"] == "home"]
     assert len(homes) == 1 and s["events"][-1]["kind"] == "fault"
@@ -198,21 +211,53 @@ def test_a_wire_let_go_to_realign_another_is_followed_where_it_is_seen():
     assert black[-1]["kind"] == "seated"
 
 
-def test_a_wire_called_out_at_home_is_grasped_where_it_lies():
-    """With a wait at home too short for the count (0.05 s), unseen cable 1052's Black
-    is called out at every home while its estimate is still at its groove; before, the
-    arm went to its empty groove, closed on nothing and came home again (3.70 s, 4.59 s,
-    5.48 s); now each call-out is followed by a grasp of Black."""
+def test_a_wire_called_out_at_home_is_grasped_where_it_lies(monkeypatch):
+    """With a wait at home too short for the count (0.05 s), a seated Black pulled out
+    of its groove just after home, halfway to the gripper (its sightings there unsure),
+    is called out while its estimate is still at its groove; then Black is grasped where
+    it lies — the jaws close on it — seated again and the cable done. (Before, the arm
+    went to its empty groove, closed on nothing and came home again, time after time;
+    until session nineteen this took unseen cable 1052, whose Black the detector no
+    longer misreads.)"""
     from cellctl.config import load_config
+    from cellctl.control import TwoLevelController
+    from cellctl.model.camera import PinholeCamera
     from cellctl.simrun import run
+    from sim_backend import cell
+    from sim_backend.disturbances import Hand, Trigger
 
     cfg = load_config(None)
+    build = cell.build
+
+    def black_pulled_towards_home(name, cfg_, recipe, seed):
+        sc = build(name, cfg_, recipe, seed)
+        black = recipe.colors.index("black")
+        cam, z = PinholeCamera.from_config(cfg.camera), sc.layout.z_m
+        groove = np.array(recipe.wires[black].groove_px, float)
+        halfway = 0.5 * (groove + np.array(cfg.controller.home_px, float))
+        off = cam.backproject(*halfway, z)[:2] - cam.backproject(*groove, z)[:2]
+        sc.hands.append(Hand(black, tuple(off), Trigger(("seated", black), delay_s=0.45),
+                             duration_s=0.3, move_s=0.1))
+        return sc
+
+    called: list[int] = []
+    call_out = TwoLevelController.call_out
+
+    def spied(self, i):
+        called.append(i)
+        call_out(self, i)
+
+    monkeypatch.setattr(cell, "build", black_pulled_towards_home)
+    monkeypatch.setattr(TwoLevelController, "call_out", spied)
     short = cfg.model_copy(update={"loop": cfg.loop.model_copy(
         update={"home_doubt_wait_s": 0.05})})
-    ev = run(short, "random", None, 1052, vision="pipeline").summary["events"]
+    s = run(short, "exp1", None, 0, vision="pipeline").summary
+    ev = s["events"]
+    black = cfg.load_recipe().colors.index("black")
+    assert black in called
     homes = [e["t"] for e in ev if e["kind"] == "home"]
     grasps = [e["t"] for e in ev if e["kind"] == "grasped" and e["wire"] == "black"]
-    assert len(homes) >= 3
+    assert len(homes) >= 2 and s["success"], (homes, s["fault"])
     for a, b in itertools.pairwise(homes):
         assert any(a < g < b for g in grasps), (a, b, grasps)
 

@@ -53,6 +53,12 @@ SEARCH_BACK_R = 6.0    # how far back (radii) from the mask's far end the insula
 # again: unseen cable 51089)
 STUB_R = 2.5
 STUB_CONFIDENCE = 0.3
+# an end whose axis turns more than ~37° from the heading the wire came in on (the
+# path's last steps, or the tracking window's entry) is not clearly this wire's end:
+# a black wire's end against a dark groove slot's end was read with the slot's
+# direction, 15-17 px off at 1.0 (bench vision cable 2028)
+TURNED_COS = 0.8
+TURNED_CONFIDENCE = 0.3
 MIN_CONTRAST = 8.0     # normalised levels from insulation to what lies beyond: ~3σ of noise
 EDGE_CONTRAST = 20.0   # the same for a silhouette edge, whose place sets the axis
 
@@ -393,5 +399,13 @@ def insulation_end(xs: np.ndarray, ys: np.ndarray, ex: float, ey: float, hint_x:
     wire_like = 1.0 if 0.4 * 2 * r <= w_body <= 1.6 * 2 * r else 0.3
     seen_back = s_tip - float(along[near].min()) if near.any() else 0.0
     stub = STUB_CONFIDENCE if seen_back < STUB_R * r else 1.0
+    turned = TURNED_CONFIDENCE if _turned(ux, uy, hint_x, hint_y) else 1.0
     return Cap(float(tx), float(ty), ux, uy, bxs, bys,
-               fill * sharp * wire_like * axis_sure * stub)
+               fill * sharp * wire_like * axis_sure * stub * turned)
+
+
+def _turned(ux: float, uy: float, hint_x: float, hint_y: float) -> bool:
+    """Whether the end's axis u turns away from the heading the wire came in on by
+    more than TURNED_COS allows (no heading given: it does not)."""
+    nh = math.hypot(hint_x, hint_y)
+    return nh > 0.0 and (ux * hint_x + uy * hint_y) / nh < TURNED_COS
