@@ -161,12 +161,16 @@ def test_a_cable_with_a_wire_out_is_not_done_while_the_vision_doubts_it(tmp_path
     done with Black out (5 of 6 runs, session twelve): the verdict judged a frame taken
     before home, and a called-out Black was grasped at its empty groove. No doubt now
     counts only on frames exposed after home, and a called-out wire is grasped where it
-    is seen (0 of 8 runs done with Black out beside two hogs)."""
-    p = cellctl("run", "--cables", "1", "--first-seed", "1052", "--data-dir", str(tmp_path))
+    is seen (0 of 8 runs done with Black out beside two hogs). Since session nineteen
+    the detector reads 1052's Black right and it is seated at once (2 of 2 service runs),
+    so cable 1058 stands in: seated Green is pulled out of its groove while Black is
+    handled (realigned on 2 of 2 runs). The doubt at home itself is built in one process
+    in tests/test_verdict.py."""
+    p = cellctl("run", "--cables", "1", "--first-seed", "1058", "--data-dir", str(tmp_path))
     out, err = p.communicate(timeout=120)
     assert p.returncode in (0, 1), err              # 1: the cable was rejected
     cable = next(c for c in map(json.loads, out.splitlines()) if c["event"] == "cable")
-    assert cable["realigns"] >= 1                   # Black's escape was seen
+    assert cable["realigns"] >= 1                   # Green's escape was seen
     assert cable["outcome"] != "done" or cable["seated_truth"] == cable["n_wires"]
 
 
