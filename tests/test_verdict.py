@@ -141,6 +141,21 @@ def test_judge_calls_the_doubted_wires_out_when_overdue_and_is_done_on_fresh_fra
     assert v.judge(2.53, _Wires([], 2.5), ctrl)
 
 
+def _with_disturbance(monkeypatch, add) -> None:
+    """Each cable's scenario as built, with `add(scenario, recipe)` putting in more
+    disturbances (hands, camera faults) before the world arms them."""
+    from sim_backend import cell
+
+    build = cell.build
+
+    def built(name, cfg, recipe, seed):
+        sc = build(name, cfg, recipe, seed)
+        add(sc, recipe)
+        return sc
+
+    monkeypatch.setattr(cell, "build", built)
+
+
 def test_the_loop_in_one_process_is_judged_as_the_service_is(monkeypatch):
     """`cellctl sim` and `bench cycle` end a cable on the service's verdict, not on the
     simulator's truth: Black, pulled out of its groove on the way home and hidden from
@@ -150,20 +165,15 @@ def test_the_loop_in_one_process_is_judged_as_the_service_is(monkeypatch):
     with no wait at home, whose Black lay out unseen; the detector no longer misses it.)"""
     from cellctl.config import load_config
     from cellctl.simrun import run
-    from sim_backend import cell
     from sim_backend.disturbances import CameraFault, Hand, Trigger
 
-    build = cell.build
-
-    def black_out_unseen(name, cfg, recipe, seed):
-        sc = build(name, cfg, recipe, seed)
+    def black_out_unseen(sc, recipe):
         black = recipe.colors.index("black")
         sc.hands.append(Hand(black, (0.0, -0.004), Trigger(("seated", black), delay_s=0.15)))
         sc.camera_faults.append(CameraFault("hide", Trigger(("seated", black), delay_s=0.15),
                                             duration_s=2.0, wire=black))
-        return sc
 
-    monkeypatch.setattr(cell, "build", black_out_unseen)
+    _with_disturbance(monkeypatch, black_out_unseen)
     s = run(load_config(None), "exp1", None, 0, vision="truth").summary
     assert not s["success"] and s["fault"] == "done_with_wire_out"
     homes = [e["t"] for e in s["events"] if e["kind"] == "home"]
@@ -223,14 +233,11 @@ def test_a_wire_called_out_at_home_is_grasped_where_it_lies(monkeypatch):
     from cellctl.control import TwoLevelController
     from cellctl.model.camera import PinholeCamera
     from cellctl.simrun import run
-    from sim_backend import cell
     from sim_backend.disturbances import Hand, Trigger
 
     cfg = load_config(None)
-    build = cell.build
 
-    def black_pulled_towards_home(name, cfg_, recipe, seed):
-        sc = build(name, cfg_, recipe, seed)
+    def black_pulled_towards_home(sc, recipe):
         black = recipe.colors.index("black")
         cam, z = PinholeCamera.from_config(cfg.camera), sc.layout.z_m
         groove = np.array(recipe.wires[black].groove_px, float)
@@ -238,7 +245,6 @@ def test_a_wire_called_out_at_home_is_grasped_where_it_lies(monkeypatch):
         off = cam.backproject(*halfway, z)[:2] - cam.backproject(*groove, z)[:2]
         sc.hands.append(Hand(black, tuple(off), Trigger(("seated", black), delay_s=0.45),
                              duration_s=0.3, move_s=0.1))
-        return sc
 
     called: list[int] = []
     call_out = TwoLevelController.call_out
@@ -247,7 +253,7 @@ def test_a_wire_called_out_at_home_is_grasped_where_it_lies(monkeypatch):
         called.append(i)
         call_out(self, i)
 
-    monkeypatch.setattr(cell, "build", black_pulled_towards_home)
+    _with_disturbance(monkeypatch, black_pulled_towards_home)
     monkeypatch.setattr(TwoLevelController, "call_out", spied)
     short = cfg.model_copy(update={"loop": cfg.loop.model_copy(
         update={"home_doubt_wait_s": 0.05})})

@@ -70,9 +70,7 @@ def test_random_styles_cover_the_variety():
 TWO_LIGHTS = (Lighting(), Lighting(gain=1.3, noise_dn=3.0))
 
 
-def _varied_frames(cfg, seeds, lights=TWO_LIGHTS, first_light: int = 0):
-    """Each cable's frames as `bench vision` renders them: the renderer's seed is
-    100·cable + the lighting's index in the bench (from `first_light` on)."""
+def _varied_frames(cfg, seeds, lights=TWO_LIGHTS):
     recipe = cfg.load_recipe()
     for seed in seeds:
         layout = build("random", cfg, recipe, seed).layout
@@ -81,8 +79,8 @@ def _varied_frames(cfg, seeds, lights=TWO_LIGHTS, first_light: int = 0):
             update={"distortion": cable_lens(seed)})})
         world = SimWorld(cable_cfg, recipe, layout, seed=seed)
         for k, light in enumerate(lights):
-            r = CameraRenderer(cable_cfg, recipe, layout, seed=100 * seed + first_light + k,
-                               lighting=light, style=style)
+            r = CameraRenderer(cable_cfg, recipe, layout, seed=100 * seed + k, lighting=light,
+                               style=style)
             yield cable_cfg, recipe, style, r.render(world, 0.0)
 
 
@@ -135,10 +133,11 @@ def test_an_end_read_turned_from_its_heading_is_unsure(cfg):
     2028, its white-balance lighting): the mask runs into the slot, and the end's axis
     came out across the wire, the tip 17 px off at 1.0. An end whose axis turns that
     far from the heading the wire came in on is not sure to be the wire's own."""
-    from cellctl.bench.vision import LIGHTS
+    from cellctl.bench.vision import _frames
 
-    (cable_cfg, recipe, _style, f), = _varied_frames(cfg, [2028], lights=(Lighting(**LIGHTS[3]),),
-                                                     first_light=3)
+    # the bench's own frame: its renderer's seed goes with the lighting's index (3)
+    _seed, cable_cfg, recipe, f, _k, _style = next(
+        fr for fr in _frames(cfg, 1, 2028, varied=True) if fr[4] == 3)
     det = WireDetector.from_config(cable_cfg, recipe, colors=ColorTable.from_recipe(recipe))
     black = recipe.colors.index("black")
     t = det.detect(f.image)[black]
