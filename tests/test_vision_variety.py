@@ -145,3 +145,26 @@ def test_an_end_read_turned_from_its_heading_is_unsure(cfg):
     assert t.visible
     off_px = math.hypot(t.x - u, t.y - v)
     assert off_px <= 5.0 or t.confidence < cfg.vision.min_confidence, (off_px, t.confidence)
+
+
+def test_a_white_wire_with_a_clipped_channel_is_still_white(cfg):
+    """Bench vision cable 1000 in its bluish, brighter lighting (index 4): the white
+    wire's green and red channels clip while the table's do not, the normalisation
+    tints what is left, and white was not found at all. A clipped pixel is given the
+    colour a saturated one takes in that frame as white's too."""
+    from cellctl.bench.vision import _frames
+
+    _seed, cable_cfg, recipe, f, _k, _style = next(
+        fr for fr in _frames(cfg, 1, 1000, varied=True) if fr[4] == 4)
+    det = WireDetector.from_config(cable_cfg, recipe, colors=ColorTable.from_recipe(recipe))
+    tips = det.detect(f.image)
+    white = recipe.colors.index("white")
+    u, v = f.truth.tips_px[white]
+    t = tips[white]
+    assert t.visible and t.confidence >= cfg.vision.min_confidence, t
+    assert math.hypot(t.x - u, t.y - v) < 2.0
+    # and no other wire read wrong for it: a sure tip is on its own wire
+    for tp, (tu, tv) in zip(tips, f.truth.tips_px, strict=True):
+        assert tp.confidence < cfg.vision.min_confidence or math.hypot(
+            tp.x - tu, tp.y - tv) < 3.0, tp
+

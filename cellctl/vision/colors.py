@@ -27,6 +27,12 @@ from cellctl.errors import CellctlError
 REF_GREY = 90.0  # low enough that a white wire on the table keeps headroom below 255
 SHEATH = "sheath"
 _MIN_TOL = np.array([10.0, 7.0, 7.0])   # L, a, b: noise and shading of a shiny tube
+# A binned channel at or above CLIP_DN is at the sensor's limit, and its true value is
+# lost: on a white wire lit brighter in one channel than the table (a white-balance
+# shift with more exposure) that channel clips while the table's does not, and the
+# normalisation pulls it down, tinting the white towards the colour a saturated pixel
+# takes in this frame (bench vision, lighting 4: white not found on 7 of 40 cables).
+CLIP_DN = 250
 
 
 @dataclass
@@ -38,11 +44,30 @@ class ColorRef:
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         lo = self.lab - self.tol
         hi = self.lab + self.tol
-        if self.name == "white" or self.name.startswith("white-"):
+        if self.is_white:
             # brighter only makes a white wire whiter (and a saturated sensor clips it)
             hi[0] = 255.0
             lo[0] = self.lab[0] - max(self.tol[0], 40.0)
         return (np.clip(lo, 0, 255).astype(np.uint8), np.clip(hi, 0, 255).astype(np.uint8))
+
+    @property
+    def is_white(self) -> bool:
+        return self.name == "white" or self.name.startswith("white-")
+
+    def clipped_bounds(self, saturated_lab: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """The box for this colour's pixels that have a clipped channel, given the
+        colour (normalised Lab) that a pixel saturated in every channel takes in this
+        frame: for a white, its own box stretched in a and b to take that colour in
+        too; None for any other colour (a clipped highlight on it is not the wire's
+        colour). Not a wider box all round: a green tube's clipped highlight lies just
+        outside white's box on the green side (lighting 2, +30 % exposure)."""
+        if not self.is_white:
+            return None
+        lo, hi = self.bounds()
+        sat = np.asarray(saturated_lab, float)
+        lo[1:] = np.clip(np.minimum(lo[1:], sat[1:] - self.tol[1:]), 0, 255)
+        hi[1:] = np.clip(np.maximum(hi[1:], sat[1:] + self.tol[1:]), 0, 255)
+        return lo, hi
 
 
 class ColorTableError(CellctlError, ValueError):

@@ -47,7 +47,7 @@ import cv2
 import numpy as np
 
 from cellctl.vision.bayer import bin2x2, pattern_name
-from cellctl.vision.colors import ColorTable, background_bgr, normalise_lut
+from cellctl.vision.colors import CLIP_DN, ColorTable, background_bgr, normalise_lut
 from cellctl.vision.lens import LensModel
 from cellctl.vision.occlusion import COVERED_END_CONFIDENCE, touches, under_another_wire
 from cellctl.vision.reuse import WindowMemo
@@ -120,6 +120,7 @@ class WireDetector:
         self.sheath_box_px: tuple[float, float, float, float] | None = None
         self.wire_width_px = float(wire_width_px)
         self._bounds = [c.bounds() for c in colors.wires]
+        self._clipped_bounds: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._sheath_bounds = colors.sheath.bounds()
         self._luts = None
         self._table = None
@@ -420,22 +421,32 @@ class WireDetector:
         # one 3-channel table lookup: no split into channels and merge back
         return cv2.LUT(bgr, self._luts)
 
+    def _normalise_to(self, table_bgr: np.ndarray) -> None:
+        """Take `table_bgr` as this frame's table: the normalising tables, and the
+        boxes for clipped pixels, which depend on what the normalisation makes of a
+        saturated one."""
+        self._table = table_bgr
+        self._luts = _lut3(normalise_lut(table_bgr))
+        saturated = cv2.cvtColor(self._normalised(np.full((1, 1, 3), 255, np.uint8)),
+                                 cv2.COLOR_BGR2Lab).reshape(3)
+        self._clipped_bounds = {k: b for k, c in enumerate(self.colors.wires)
+                                if (b := c.clipped_bounds(saturated)) is not None}
+
     def lab_image(self, image: np.ndarray) -> np.ndarray:
         """The whole frame as the detector classifies it (binned, normalised Lab):
         what colours are taught from (cellctl.vision.colors.ColorTable.teach)."""
         self._check(image)
         bgr = self._binned(image)
-        self._luts = _lut3(normalise_lut(background_bgr(bgr)))
+        self._normalise_to(background_bgr(bgr))
         return self._lab(bgr)
 
     def _reacquire(self, image, todo: list[int], g) -> dict[int, WireTip]:
         """The whole frame, binned 2×2: all wires' masks, the sheath, then the tips."""
         bgr = self._binned(image)
-        self._table = background_bgr(bgr)
-        self._luts = _lut3(normalise_lut(self._table))
+        self._normalise_to(background_bgr(bgr))
         norm = self._normalised(bgr)
         lab = cv2.cvtColor(norm, cv2.COLOR_BGR2Lab)
-        banded = [cv2.inRange(lab, lo, hi) for lo, hi in self._bounds]
+        banded = self._bands(lab, bgr)
         raw = [self._clean(b, g, scale=2) for b in banded]
         union_raw = np.bitwise_or.reduce(raw) if raw else np.zeros(lab.shape[:2], np.uint8)
         if self._sheath_at is None or self._frame_no - self._sheath_at >= SHEATH_EVERY:
@@ -624,9 +635,10 @@ class WireDetector:
         """Wire i's tip in its tracking window, worked out from the pixels."""
         c0, r0, c1, r1 = window
         h_img, w_img = image.shape[:2]
-        norm = self._normalised(self._binned(image, r0, c0, r1, c1))
+        bgr = self._binned(image, r0, c0, r1, c1)
+        norm = self._normalised(bgr)
         lab = cv2.cvtColor(norm, cv2.COLOR_BGR2Lab)
-        banded = [cv2.inRange(lab, lo, hi) for lo, hi in self._bounds]
+        banded = self._bands(lab, bgr)
         gw = None if g is None else g - [c0 / 2, r0 / 2]
         m = self._clean(banded[i], gw, scale=2)
         others = _others_than(banded, i)   # does this one run on under them?
@@ -638,6 +650,20 @@ class WireDetector:
         return self._tip_from_mask(i, m, norm, c0 // 2, r0 // 2, g,
                                    window=(m.shape[1], m.shape[0]), scale=2, predicted=p,
                                    others=others, open_sides=open_sides)
+
+    def _bands(self, lab: np.ndarray, bgr: np.ndarray) -> list[np.ndarray]:
+        """Each wire colour's pixels (255) in a normalised Lab image; `bgr` is the same
+        image before normalisation, where a clipped channel shows (colors.CLIP_DN)."""
+        banded = [cv2.inRange(lab, lo, hi) for lo, hi in self._bounds]
+        if self._clipped_bounds:
+            clipped = cv2.inRange(bgr, (CLIP_DN, 0, 0), (255, 255, 255))
+            for c in (1, 2):
+                lo = [0, 0, 0]
+                lo[c] = CLIP_DN
+                clipped |= cv2.inRange(bgr, tuple(lo), (255, 255, 255))
+            for k, (lo, hi) in self._clipped_bounds.items():
+                banded[k] |= cv2.inRange(lab, lo, hi) & clipped
+        return banded
 
     def _gripper_disk(self, shape, g) -> np.ndarray | None:
         """The gripper's disk (as masked out, and a little more) on a binned image."""
