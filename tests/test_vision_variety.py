@@ -168,3 +168,21 @@ def test_a_white_wire_with_a_clipped_channel_is_still_white(cfg):
         assert tp.confidence < cfg.vision.min_confidence or math.hypot(
             tp.x - tu, tp.y - tv) < 3.0, tp
 
+
+def test_a_neighbours_bare_conductor_beyond_an_end_is_not_its_tip(cfg):
+    """Bench vision cable 2000: Red's tinned conductor, in white's band, lies beyond
+    White's end along White's heading, two wire widths aside. Everything of white's
+    colour around the end went into the tip's analysis, and White's tip was read on
+    Red's conductor, 100 px off (unsure), with Red made unsure too for sharing it.
+    Only the pieces of mask at the end count."""
+    from cellctl.bench.vision import _frames
+
+    _seed, cable_cfg, recipe, f, _k, _style = next(_frames(cfg, 1, 2000, varied=True))
+    det = WireDetector.from_config(cable_cfg, recipe, colors=ColorTable.from_recipe(recipe))
+    tips = det.detect(f.image)
+    for name in ("white", "red"):
+        k = recipe.colors.index(name)
+        u, v = f.truth.tips_px[k]
+        t = tips[k]
+        assert t.visible and t.confidence >= cfg.vision.min_confidence, t
+        assert math.hypot(t.x - u, t.y - v) < 2.0, t

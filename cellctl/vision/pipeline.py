@@ -71,6 +71,9 @@ ROOTLESS_CONFIDENCE = 0.19
 # frames between two locations of the sheath exit on whole-frame searches: the cable
 # lies still while its wires are handled (a still image, predicted=None, locates it)
 SHEATH_EVERY = 30
+# a free end's tip is worked out from the pieces of mask within this many radii of
+# the cell the path ended on (_pieces_near), not from everything of its colour nearby
+END_PIECE_R = 3.0
 
 
 @dataclass
@@ -562,7 +565,8 @@ class WireDetector:
         r = self.r_bin
         half = int(3 * CELL + 7 * r)     # the tip may lie six radii behind (tip.py)
         x0, y0 = max(0, int(ex) - half), max(0, int(ey) - half)
-        sub = m[y0: int(ey) + half + 1, x0: int(ex) + half + 1]
+        sub = _pieces_near(m[y0: int(ey) + half + 1, x0: int(ex) + half + 1],
+                           ex - x0, ey - y0, END_PIECE_R * r)
         ys, xs = np.nonzero(sub)
         if len(xs) < max(3.0, 0.5 * r * r):
             return WireTip(name, None, None, False, 0.0)
@@ -1020,6 +1024,21 @@ def measurement_rows(tips: list[WireTip], min_confidence: float = 0.0,
         rows.append([x, y, t.ux if known else math.nan, t.uy if known else math.nan,
                      1.0 if t.at_gripper else 0.0])
     return rows
+
+
+def _pieces_near(m: np.ndarray, x: float, y: float, radius: float) -> np.ndarray:
+    """The pieces of mask m (8-connected) that come within `radius` of (x, y), the
+    rest cleared. Around a free end the mask may hold other things of its colour: a
+    neighbour's bare conductor in white's band, its tip beyond the end along the
+    wire's heading, was taken for the end's farthest point and the tip read there,
+    48 px off (bench vision cable 2000)."""
+    n, labels = cv2.connectedComponents(m, connectivity=8)
+    if n <= 2:
+        return m
+    near = np.zeros(labels.shape, np.uint8)
+    cv2.circle(near, (round(x), round(y)), max(1, round(radius)), 1, -1)
+    keep = np.unique(labels[(near > 0) & (labels > 0)])
+    return np.where(np.isin(labels, keep), m, 0).astype(np.uint8)
 
 
 def _lut3(luts: list[np.ndarray]) -> np.ndarray:
