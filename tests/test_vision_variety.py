@@ -186,3 +186,22 @@ def test_a_neighbours_bare_conductor_beyond_an_end_is_not_its_tip(cfg):
         t = tips[k]
         assert t.visible and t.confidence >= cfg.vision.min_confidence, t
         assert math.hypot(t.x - u, t.y - v) < 2.0, t
+
+
+def test_a_half_masked_black_end_is_read_on_its_axis(cfg):
+    """Bench vision cable 1029: Black's lit side is out of black's band, so only half
+    its width is mask, and near its end the wire bends. Two sections behind the end show
+    both silhouette edges; the two farther back show one each, and the half-width added
+    to it put their centres where the bend and the shade moved that edge: the line
+    through all four tilted ~25°, and the flat cut was read at its corner, 10-11 px
+    off at 0.8-0.9, in five lightings of six. With two sections that show both edges,
+    the axis is fitted through those alone."""
+    from cellctl.bench.vision import _frames
+
+    _seed, cable_cfg, recipe, f, _k, _style = next(_frames(cfg, 1, 1029, varied=True))
+    det = WireDetector.from_config(cable_cfg, recipe, colors=ColorTable.from_recipe(recipe))
+    black = recipe.colors.index("black")
+    t = det.detect(f.image)[black]
+    u, v = f.truth.tips_px[black]
+    assert t.visible and t.confidence >= cfg.vision.min_confidence, t
+    assert math.hypot(t.x - u, t.y - v) < 2.0, t

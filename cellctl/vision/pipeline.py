@@ -773,9 +773,11 @@ class WireDetector:
         # and the piece seems to end a radius short of the edge (unseen cable 74898:
         # Black, out of its groove, tracked around the groove and read 57 px short of
         # its tip where it left the dark fixture; grasped there, carried with its tip
-        # 3 mm beyond the jaws, released off its groove six times)
-        if _near_open_side(bx, by, ww, wh, open_sides, 1.5) or _near_open_side(
-                end.tx, end.ty, ww, wh, open_sides, r):
+        # 3 mm beyond the jaws, released off its groove six times). The piece's far
+        # pixel too: the tip worked out from the sections behind it may lie farther in.
+        if (_near_open_side(bx, by, ww, wh, open_sides, 1.5)
+                or _near_open_side(end.tx, end.ty, ww, wh, open_sides, r)
+                or _near_open_side(fx, fy, ww, wh, open_sides, r)):
             return None
         conf = end.fill
         if g is not None:

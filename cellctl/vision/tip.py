@@ -14,9 +14,10 @@ Given the wire's mask pixels near its free end and the lighting-normalised image
 3. The axis from the silhouette: across the wire at 1.2–3.6 radii behind that end,
    each edge where the colour, coming in from beside the wire, steps towards the
    insulation's (its steepest rise: a soft shadow beside it ramps slowly); a line
-   through the sections' middles. The mask alone would not do: shading or the
-   specular stripe can leave one side of a tube out of its colour's band (black's),
-   and the wire's end then looks shifted sideways. With one edge against something as
+   through the sections' middles (those with both edges, where two have them). The
+   mask alone would not do: shading or the specular stripe can leave one side of a
+   tube out of its colour's band (black's), and the wire's end then looks shifted
+   sideways. With one edge against something as
    dark as the wire (black on the fixture), that edge and the wire's half-width, with
    less confidence.
 4. Exactly: the image's colour along the axis crosses halfway from the insulation's
@@ -249,9 +250,14 @@ def _silhouette_axis(image, ux, uy, q0, s_end, r, c_in):
         sure = ONE_EDGE_MEASURED_CONFIDENCE if widths else ONE_EDGE_CONFIDENCE
     else:
         return ux, uy, q0, s_end, MASK_AXIS_CONFIDENCE
+    # With two sections that show both edges, the line goes through those alone: a
+    # one-edged section's centre is that edge and the half-width, and it moves with
+    # whatever moves the edge — a bend, a side in shade (bench vision cable 1029: Black
+    # half in its band, read at its flat cut's corner 10 px off, sure)
     pts = []
+    both = sum(_plausible(lo, hi, r) for _s, (lo, hi) in sections)
     for s_at, (lo, hi) in sections:
-        if _plausible(lo, hi, r) or (lo is None) != (hi is None):
+        if _plausible(lo, hi, r) or (both < 2 and (lo is None) != (hi is None)):
             q = _centre(lo, hi, half)
             pts.append((s_at * ux - q * uy, s_at * uy + q * ux))
     pts = np.array(pts)
