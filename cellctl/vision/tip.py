@@ -17,9 +17,8 @@ Given the wire's mask pixels near its free end and the lighting-normalised image
    through the sections' middles (those with both edges, where two have them). The
    mask alone would not do: shading or the specular stripe can leave one side of a
    tube out of its colour's band (black's), and the wire's end then looks shifted
-   sideways. With one edge against something as
-   dark as the wire (black on the fixture), that edge and the wire's half-width, with
-   less confidence.
+   sideways. With one edge against something as dark as the wire (black on the
+   fixture), that edge and the wire's half-width, with less confidence.
 4. Exactly: the image's colour along the axis crosses halfway from the insulation's
    colour to whatever lies beyond it (where the axis shows no clean crossing, the
    mean of two lines a third of a radius either side). A straight edge blurred by the
