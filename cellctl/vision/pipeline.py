@@ -661,10 +661,8 @@ class WireDetector:
         banded = [cv2.inRange(lab, lo, hi) for lo, hi in self._bounds]
         if self._clipped_bounds:
             clipped = cv2.inRange(bgr, (CLIP_DN, 0, 0), (255, 255, 255))
-            for c in (1, 2):
-                lo = [0, 0, 0]
-                lo[c] = CLIP_DN
-                clipped |= cv2.inRange(bgr, tuple(lo), (255, 255, 255))
+            clipped |= cv2.inRange(bgr, (0, CLIP_DN, 0), (255, 255, 255))
+            clipped |= cv2.inRange(bgr, (0, 0, CLIP_DN), (255, 255, 255))
             for k, (lo, hi) in self._clipped_bounds.items():
                 banded[k] |= cv2.inRange(lab, lo, hi) & clipped
         return banded

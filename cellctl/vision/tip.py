@@ -254,9 +254,8 @@ def _silhouette_axis(image, ux, uy, q0, s_end, r, c_in):
     # whatever moves the edge — a bend, a side in shade (bench vision cable 1029: Black
     # half in its band, read at its flat cut's corner 10 px off, sure)
     pts = []
-    both = sum(_plausible(lo, hi, r) for _s, (lo, hi) in sections)
     for s_at, (lo, hi) in sections:
-        if _plausible(lo, hi, r) or (both < 2 and (lo is None) != (hi is None)):
+        if _plausible(lo, hi, r) or (len(widths) < 2 and (lo is None) != (hi is None)):
             q = _centre(lo, hi, half)
             pts.append((s_at * ux - q * uy, s_at * uy + q * ux))
     pts = np.array(pts)
