@@ -154,6 +154,11 @@ class GripperLogicConfig(_Strict):
     # fault `unseen:i` after waiting this long for it, rather than the cable's timeout
     # (0: no limit)
     unseen_limit_s: NonNegFloat = 5.0
+    # the gripper sent to one wire for this long in all (GRASP, eq. (8)'s target)
+    # without once shutting on it since it was last grasped: the fault `approach_limit:i`,
+    # rather than chasing a sighting that never holds still until the cable's timeout
+    # (0: no limit)
+    approach_limit_s: NonNegFloat = 5.0
     # a carry that does not get on — for stall_s the jaws farther than stall_px from
     # where eq. (8) sends them (x_o) and no nearer, or the torque at its limit on some
     # axis all that time: the arm blocked — lets the wire go to grasp it again, a lost

@@ -107,6 +107,35 @@ def test_a_wire_never_seen_is_a_named_fault_after_the_unseen_limit(ctrl, cfg):
     assert out.fault is None and out.target == 0 and out.phase is not Phase.WAIT
 
 
+def test_a_wire_approached_for_too_long_is_a_named_fault(cfg):
+    """Unseen cables 78038 and 77280: a seated wire misread far off its groove was
+    called out, then read at two places in turn, each unsure as the jaws came near; the
+    arm went between them (and home and back) for 9 s and 16 s without once shutting
+    the jaws, until the cable's timeout. The gripper sent to one wire for
+    `approach_limit_s` in all without grasping it is the fault naming the wire. (Here
+    the arm is held where it is, so it never gets there.)"""
+    def approach(limit_s: float, t_end: float):
+        grip = cfg.controller.grip.model_copy(update={"approach_limit_s": limit_s})
+        c = TwoLevelController.from_config(cfg.model_copy(update={
+            "controller": cfg.controller.model_copy(update={"grip": grip})}))
+        q = home_q(c)
+        wires = c.grooves_px + 100.0
+        out, t = None, 0.0
+        while t <= t_end:
+            out = c.step(t, q, np.zeros(3), wires, False)
+            if out.fault is not None:
+                break
+            t += 0.001
+        return out, t
+
+    out, t = approach(2.0, 2.1)
+    assert out.fault == "approach_limit:0" and out.phase is Phase.FAULT
+    assert 2.0 - 0.002 <= t <= 2.0 + 0.002
+    assert np.all(out.tau == 0.0)
+    out, _ = approach(0.0, 2.1)                # no limit
+    assert out.fault is None and out.phase is Phase.GRASP and out.target == 0
+
+
 def test_a_wire_lost_from_view_keeps_its_last_position(ctrl):
     ctrl.reset()
     wires = ctrl.grooves_px + 100.0

@@ -301,6 +301,30 @@ def test_a_wire_going_under_a_neighbour_along_its_side_is_not_read_sure_there(
     assert off < 8.0 or green.confidence < cfg.vision.min_confidence, (off, green)
 
 
+def test_a_wire_tapering_under_a_neighbour_is_not_read_sure_on_its_side():
+    """Unseen cable 77184: seated Black lies across seated Green's last few mm at a
+    slant, so Green's mask tapers under it. In the tracking window the tip step fitted
+    Green's axis to the taper, 26° off, and read the end on Green's far edge, 42 px
+    from its groove, at 0.73 and not covered (the cap's band, away from Black, touched
+    nothing): Green was called out, the jaws shut on nothing there, and the cell went
+    round until `reseat_limit`. The mask running on past the tip beside another wire
+    makes the end a covered one. (The window's mask, image and the other wires' mask,
+    recorded from that run.)"""
+    from cellctl.vision.occlusion import COVERED_END_CONFIDENCE, under_another_wire
+    from cellctl.vision.tip import insulation_end
+
+    d = np.load(Path(__file__).parent / "data" / "green_tapering_under_black.npz")
+    mask, r = d["mask"], float(d["r"])
+    ys, xs = np.nonzero(mask)
+    (ex, ey), (fx, fy) = d["entry"], d["far"]
+    cap = insulation_end(xs, ys, fx, fy, fx - ex, fy - ey, r, d["norm"])
+    off = math.hypot(cap.tx - d["tip_truth"][0], cap.ty - d["tip_truth"][1])
+    covered = under_another_wire(d["others"], mask, cap, r)
+    confidence = cap.fill * (COVERED_END_CONFIDENCE if covered else 1.0)
+    assert off < 2.5 or confidence < 0.5, (off, cap.fill, covered)
+    assert covered    # Green does run on under Black, wherever its tip is read
+
+
 def test_a_wire_whose_path_stops_at_its_root_is_looked_for_apart_from_the_sheath(cfg):
     """Unseen cable 62424: Red's path from the sheath got no farther than its root (a
     crossing just outside the sheath it could not bridge). Reported there (0.01,
@@ -921,6 +945,57 @@ def test_a_seated_wire_seen_steady_far_from_its_groove_counts_from_a_lower_floor
     assert not any(given(far, 0.3, covered=True))
     assert not any(given(far, 0.3, seated=False))   # a loose wire: the floor as before
     assert not any(given((560.0, 690.0), 0.3))      # 39 px off: a sliver may lie there
+
+
+def test_an_end_seen_covered_on_alternate_frames_is_not_counted():
+    """Unseen cable 78038: seated White was read 95 px off its groove, where Green's
+    end lies over it, at 0.22 uncovered and 0.07 covered on alternate frames; counted
+    from the far floor, it was called out and chased until the timeout. A covered
+    sighting at the place being counted ends the count; elsewhere it does not."""
+    from cellctl.vision.pipeline import SteadySightings, WireTip
+
+    groove, at = (538.0, 610.0), (523.7, 700.7)
+
+    def given(covered_every: int, covered_at=at):
+        steady = SteadySightings(1, min_confidence=0.5, grooves_px=[groove])
+        out = []
+        for k in range(40):
+            if k % covered_every == covered_every - 1:
+                tip = WireTip("white", *covered_at, True, 0.07, covered=True)
+            else:
+                tip = WireTip("white", *at, True, 0.22)
+            out.append(math.isfinite(steady.rows([tip], [True], [True])[0][0]))
+        return out
+
+    assert not any(given(2))                       # 78038: never counted
+    assert not any(given(5))
+    assert any(given(2, covered_at=(600.0, 760.0)))   # covered elsewhere: counted
+
+
+def test_a_seated_end_seen_covered_then_sure_at_that_place_stays_covered():
+    """Unseen cable 77905: seated Red runs under White to its groove; where it goes
+    under, 61 px from the groove, it was read covered at 0.3 for 10 frames, then
+    uncovered at 1.0 for three — taken for out, grasped there by its body and carried
+    3 mm off its groove, until `reseat_limit`. A seated wire's sure sighting where its
+    end was seen covered within half a second is that covered end; a loose wire's, one
+    seen elsewhere, or one long after, is taken as it is."""
+    from cellctl.vision.pipeline import SteadySightings, WireTip
+
+    groove, at = (531.0, 535.0), (524.0, 595.5)
+
+    def sure_rows(seated: bool, gap_frames: int = 0, sure_at=at):
+        steady = SteadySightings(1, min_confidence=0.5, grooves_px=[groove])
+        for _ in range(10):
+            steady.rows([WireTip("red", *at, True, 0.3, covered=True)], [True], [seated])
+        for _ in range(gap_frames):
+            steady.rows([WireTip("red", None, None, False, 0.0)], [True], [seated])
+        return [math.isfinite(steady.rows([WireTip("red", *sure_at, True, 1.0)], [True],
+                                          [seated])[0][0]) for _ in range(3)]
+
+    assert not any(sure_rows(seated=True))                      # 77905
+    assert all(sure_rows(seated=False))
+    assert all(sure_rows(seated=True, sure_at=(560.0, 640.0)))  # elsewhere
+    assert all(sure_rows(seated=True, gap_frames=40))           # long after
 
 
 class _Posed:

@@ -59,6 +59,10 @@ class GripSequencer:
         self.lost_since: float | None = None
         self._clear_stall()
         self.wait_since: float | None = None   # WAIT for a target never seen, since
+        # GRASP: how long the gripper has been sent to each wire since its last grasp,
+        # and (target, t) at the last step of the approach under way
+        self.approach_s = [0.0] * self.n
+        self._approaching: tuple[int, float] | None = None
         # a wire held behind its tip: lost when its tip is farther than this from the
         # jaws (set by the controller at the grasp; 0: eq. (3) alone decides)
         self.reach_px = 0.0
@@ -254,6 +258,7 @@ class GripSequencer:
             self._let_go(t, Phase.RECOVER)
             return event or (Decision.REALIGN, i)
         if t - self.t_mark >= cfg.close_time_s and gripper_closed:
+            self.approach_s[i] = 0.0
             self.grip_ok[i] = True
             self.hold[i] = True
             self.dropped[i] = self.strayed[i] = False
@@ -378,6 +383,20 @@ class GripSequencer:
         elif 0.0 < self.cfg.unseen_limit_s <= t - self.wait_since:
             self.fault = f"unseen:{target}"
 
+    def _approach(self, t: float, target: int) -> None:
+        """GRASP towards `target`: its time approached since its last grasp grows, and
+        past `approach_limit_s` it is the fault `approach_limit:i`. A sighting that
+        never holds still — a seated wire misread far from its groove, called out,
+        then read at two places in turn, each made unsure as the jaws came near — sent
+        the arm between them, and home and back, for 9 s and 16 s with no grasp to
+        count, until the cable's timeout (unseen cables 78038, 77280)."""
+        last = self._approaching
+        if last is not None and last[0] == target:
+            self.approach_s[target] += t - last[1]
+        self._approaching = (target, t)
+        if 0.0 < self.cfg.approach_limit_s <= self.approach_s[target]:
+            self.fault = f"approach_limit:{target}"
+
     def _free(self, t: float, x: float, y: float, target: int | None, approach: list,
               known: list, at_rest: bool, home_dist2: float, event: tuple | None
               ) -> tuple | None:
@@ -385,6 +404,8 @@ class GripSequencer:
         close when on the target's grasp point and nearly at rest."""
         if target is None or known[target]:
             self.wait_since = None
+        if target is None or not known[target]:
+            self._approaching = None
         if target is None:
             self.phase = Phase.HOME
             if not self.home_reported and home_dist2 <= 4.0 and at_rest:
@@ -397,9 +418,11 @@ class GripSequencer:
             self._wait_for(t, target)
             return event
         self.phase = Phase.GRASP
+        self._approach(t, target)
         wx, wy = approach[target]
         ex, ey = x - wx, y - wy
         if ex * ex + ey * ey <= self.close_r2 and at_rest:
+            self._approaching = None
             self.grip = True
             self.held = target
             self.phase = Phase.CLOSE

@@ -53,6 +53,9 @@ CABLE_FAULTS: dict[str, str] = {
     "timeout": "the cable was not aligned within sim.max_time_s",
     "unseen": ("a wire to be grasped next was never seen within "
                "controller.grip.unseen_limit_s (hidden under the others?)"),
+    "approach_limit": ("the gripper was sent to a wire for "
+                       "controller.grip.approach_limit_s without shutting on it (its "
+                       "sightings never held still)"),
 }
 FAULT_NAMES: tuple[str, ...] = (*CELL_FAULTS, *CABLE_FAULTS)
 FAULT_CODE: dict[str, int] = {n: i + 1 for i, n in enumerate(FAULT_NAMES)}

@@ -9,7 +9,12 @@ All coordinates are mask pixels.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
+
+if TYPE_CHECKING:
+    from cellctl.vision.tip import Cap
 
 COVERED_END_CONFIDENCE = 0.3
 # binned px past the end where a covering wire is looked for: out to ~3 radii, as a
@@ -53,11 +58,18 @@ def end_flanked(others: np.ndarray, own: np.ndarray, bxs, bys, r: float) -> bool
     return int((d2.min(axis=1) <= pad * pad).sum()) >= r
 
 
-def under_another_wire(others: np.ndarray, own: np.ndarray, tx: float, ty: float,
-                       ux: float, uy: float, r: float, bxs, bys) -> bool:
-    """Either test: the end runs into another wire ahead, or along its side."""
-    return (end_covered(others, own, tx, ty, ux, uy, r)
-            or end_flanked(others, own, bxs, bys, r))
+def under_another_wire(others: np.ndarray, own: np.ndarray, end: Cap, r: float) -> bool:
+    """The end found (`end`, cellctl.vision.tip) runs on under another wire: into one
+    ahead, along its side, or with the mask running on past the tip beside one — the
+    narrowing that ended the insulation may then be the wire going under it by a side,
+    not its end (unseen cable 77184: seated Green tapering under Black laid across it
+    at a slant; the axis fitted to the taper tilted 26°, and the tip, read on Green's
+    far edge 42 px from its groove at 0.73, called it out; the jaws shut on nothing
+    there, carried "it" to its groove and home, again and again until
+    `reseat_limit`)."""
+    return (end_covered(others, own, end.tx, end.ty, end.ux, end.uy, r)
+            or end_flanked(others, own, end.band_xs, end.band_ys, r)
+            or end_flanked(others, own, end.tail_xs, end.tail_ys, r))
 
 
 def touches(xs, ys, gx: float, gy: float, radius: float) -> bool:

@@ -813,8 +813,7 @@ def _others_than(masks: list[np.ndarray], i: int) -> np.ndarray:
 def _runs_under(others: np.ndarray | None, m: np.ndarray, end, r: float) -> bool:
     """Whether the end found in mask m runs on under another wire (`others`: what may
     lie over it; None: nothing does)."""
-    return others is not None and under_another_wire(
-        others, m, end.tx, end.ty, end.ux, end.uy, r, end.band_xs, end.band_ys)
+    return others is not None and under_another_wire(others, m, end, r)
 
 
 def _search_box(mask: np.ndarray, start, g, grip_r: float, pad: int) -> tuple[int, int, int, int]:
@@ -937,11 +936,15 @@ class SteadySightings:
         self.radius2 = radius_px * radius_px
         self._at: list[tuple[float, float] | None] = [None] * n_wires
         self._count = [0] * n_wires
+        self._frame = 0
+        # per wire: where (x, y) and on which frame its end was last seen covered
+        self._covered_at: list[tuple[float, float, int] | None] = [None] * n_wires
 
     def forget(self) -> None:
         """A new cable."""
         self._at = [None] * len(self._at)
         self._count = [0] * len(self._count)
+        self._covered_at = [None] * len(self._covered_at)
 
     def counting_off(self, i: int, x: float, y: float, off_px: float) -> bool:
         """Whether wire i's unsure sightings are being counted at a place farther than
@@ -971,6 +974,28 @@ class SteadySightings:
         far = (t.x - gx) ** 2 + (t.y - gy) ** 2 > self.far2
         return self.far_floor if far else self.floor
 
+    COVER_MEMORY_FRAMES = 30    # 0.5 s at 60 fps
+
+    def _cover_remembered(self, i: int, t: WireTip, seated) -> WireTip:
+        """A seated wire's end seen sure and uncovered where it was seen covered within
+        COVER_MEMORY_FRAMES is that covered end still, its cover missed on this frame
+        (unseen cable 77905: seated Red, running under White to its groove, read 61 px
+        off it where it goes under, covered at 0.3 for 10 frames, then uncovered at 1.0
+        for three — taken for out, grasped there by its body, carried and released 3 mm
+        off its groove, until `reseat_limit`)."""
+        if not t.visible or t.at_gripper:
+            return t
+        if t.covered:
+            self._covered_at[i] = (t.x, t.y, self._frame)
+            return t
+        c = self._covered_at[i]
+        if (seated is None or not seated[i] or c is None
+                or self._frame - c[2] > self.COVER_MEMORY_FRAMES
+                or (t.x - c[0]) ** 2 + (t.y - c[1]) ** 2 > self.radius2):
+            return t
+        return dataclasses.replace(t, covered=True,
+                                   confidence=min(t.confidence, COVERED_END_CONFIDENCE))
+
     def rows(self, tips: list[WireTip], strict, seated=None,
              lost_track=None) -> list[list[float]]:
         """`strict`: the wires held to sure sightings; `seated`: those the controller
@@ -990,12 +1015,22 @@ class SteadySightings:
         from it (unseen cable 67432, lost when that was let go at every unseating)."""
         held_to_sure = list(strict) if lost_track is None else [
             bool(s) and not lost for s, lost in zip(strict, lost_track, strict=True)]
+        self._frame += 1
+        tips = [self._cover_remembered(i, t, seated) for i, t in enumerate(tips)]
         for i, t in enumerate(tips):
             if not t.visible or t.at_gripper or self._still_in_groove(i, t, seated):
                 self._at[i], self._count[i] = None, 0
                 continue
             at = self._at[i]
             away = at is None or (t.x - at[0]) ** 2 + (t.y - at[1]) ** 2 > self.radius2
+            if t.covered and not away:
+                # the place counted, seen running on under another wire: a covered end
+                # whose cover is not found on every frame (unseen cable 78038: seated
+                # White read 95 px off its groove where Green's end lies over it, at
+                # 0.22 and 0.07 on alternate frames, counted from the far floor, called
+                # out, and chased between two such places until the timeout)
+                self._at[i], self._count[i] = None, 0
+                continue
             floor = self._floor(i, t, seated)
             if t.confidence <= floor:
                 if away:

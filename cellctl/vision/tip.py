@@ -61,6 +61,7 @@ TURNED_COS = 0.8
 TURNED_CONFIDENCE = 0.3
 MIN_CONTRAST = 8.0     # normalised levels from insulation to what lies beyond: ~3σ of noise
 EDGE_CONTRAST = 20.0   # the same for a silhouette edge, whose place sets the axis
+TAIL_R = 0.5           # mask this far (radii) past the tip is more than the cap's rounding
 
 
 def _median(a, axis=None):
@@ -85,6 +86,11 @@ class Cap:
     band_xs: np.ndarray
     band_ys: np.ndarray
     fill: float
+    # the mask's pixels more than TAIL_R radii past the tip, wherever across: bare
+    # conductor in the colour's band, or the wire running on with a side under a
+    # neighbour (empty for an end seen whole)
+    tail_xs: np.ndarray
+    tail_ys: np.ndarray
 
 
 def _direction(xs, ys, ex, ey, hint_x, hint_y, r) -> tuple[float, float]:
@@ -399,13 +405,14 @@ def insulation_end(xs: np.ndarray, ys: np.ndarray, ex: float, ey: float, hint_x:
     near = np.abs(-xs * uy + ys * ux - q0) <= 1.6 * r
     band = near & (along >= s_tip - r)
     bxs, bys = xs[band], ys[band]
+    tail = along > s_tip + TAIL_R * r
     fill = min(1.0, len(bxs) / (0.5 * math.pi * r * r))
     wire_like = 1.0 if 0.4 * 2 * r <= w_body <= 1.6 * 2 * r else 0.3
     seen_back = s_tip - float(along[near].min()) if near.any() else 0.0
     stub = STUB_CONFIDENCE if seen_back < STUB_R * r else 1.0
     turned = TURNED_CONFIDENCE if _turned(ux, uy, hint_x, hint_y) else 1.0
     return Cap(float(tx), float(ty), ux, uy, bxs, bys,
-               fill * sharp * wire_like * axis_sure * stub * turned)
+               fill * sharp * wire_like * axis_sure * stub * turned, xs[tail], ys[tail])
 
 
 def _turned(ux: float, uy: float, hint_x: float, hint_y: float) -> bool:
