@@ -424,7 +424,8 @@ def test_a_carry_pushing_at_the_torque_limit_lets_the_wire_go(cfg):
     """The other half of the stall check: near x_o (within `stall_px`) but with the
     torque clipped at its limit all along (unseen cable 69942 in the service: the arm
     still 10 px from x_o, the shoulder at 12 N·m). Here every torque is clipped and the
-    distance criterion is out of play."""
+    distance criteria are out of play: the jaws' to x_o by `stall_px`, the tip's to its
+    groove by a tip that keeps getting nearer it."""
     grip = cfg.controller.grip.model_copy(update={"stall_px": 1e6})
     c2 = cfg.model_copy(update={
         "controller": cfg.controller.model_copy(update={"grip": grip}),
@@ -434,7 +435,9 @@ def test_a_carry_pushing_at_the_torque_limit_lets_the_wire_go(cfg):
     q = ctrl.robot.q_at_pixel(wires[0], 0.002)
     t, out, closed, t_grasped = 0.0, None, False, None
     while t < 1.0 + c2.controller.grip.stall_s + 0.5:
-        out = ctrl.step(t, q, np.zeros(3), wires, closed)
+        nearing = wires.copy()
+        nearing[0] = ctrl.grooves_px[0] + 100.0 * (1.0 - 0.025 * t)
+        out = ctrl.step(t, q, np.zeros(3), nearing, closed)
         closed = closed or out.phase in (Phase.CLOSE, Phase.MANIPULATE)
         if out.event == (Decision.GRASPED, 0):
             t_grasped = t
@@ -443,3 +446,39 @@ def test_a_carry_pushing_at_the_torque_limit_lets_the_wire_go(cfg):
         t += 0.001
     assert t_grasped is not None and out.event == (Decision.LOST_GRIP, 0)
     assert t - t_grasped == pytest.approx(c2.controller.grip.stall_s, abs=0.01)
+
+
+def test_a_carried_tip_that_gets_no_nearer_its_groove_lets_the_wire_go(cfg):
+    """The third stall check: unseen cable 78497 held a wire whose tip was taken to lie
+    285 px from the jaws (the estimate had jumped to a misreading while they shut); x_o
+    came to rest on the jaws and the tip stayed 31 px from its groove for 16 s, until
+    the timeout. With the jaws' distance to x_o and the torque out of play, a held tip
+    farther than `seat_tol_px` from its groove and no nearer for `stall_s` is a lost
+    grip; one that keeps getting nearer is not."""
+    grip = cfg.controller.grip.model_copy(update={"stall_px": 1e6})
+    c2 = cfg.model_copy(update={
+        "controller": cfg.controller.model_copy(update={"grip": grip}),
+        "robot": cfg.robot.model_copy(update={"tau_max": [1e6, 1e6, 1e6]})})
+
+    def carry(tip_at):
+        ctrl = TwoLevelController.from_config(c2)
+        wires = ctrl.grooves_px + 100.0
+        q = ctrl.robot.q_at_pixel(wires[0], 0.002)
+        t, out, closed, t_grasped = 0.0, None, False, None
+        while t < 1.0 + grip.stall_s + 0.5:
+            w = wires.copy()
+            w[0] = tip_at(ctrl.grooves_px[0], t)
+            out = ctrl.step(t, q, np.zeros(3), w, closed)
+            closed = closed or out.phase in (Phase.CLOSE, Phase.MANIPULATE)
+            if out.event == (Decision.GRASPED, 0):
+                t_grasped = t
+            if out.event is not None and out.event[0] is Decision.LOST_GRIP:
+                break
+            t += 0.001
+        return out, t, t_grasped
+
+    out, t, t_grasped = carry(lambda g, t: g + 100.0)
+    assert t_grasped is not None and out.event == (Decision.LOST_GRIP, 0)
+    assert t - t_grasped == pytest.approx(grip.stall_s, abs=0.01)
+    out, _, t_grasped = carry(lambda g, t: g + 100.0 * (1.0 - 0.025 * t))
+    assert t_grasped is not None and out.phase is Phase.MANIPULATE

@@ -26,6 +26,22 @@ from cellctl.control.phases import Decision, Phase
 STALL_PROGRESS_PX = 2.0   # nearer to x_o by this much: the carry still moves (_blocked)
 
 
+class _Progress:
+    """A distance that should shrink: since when it has been above `done_px` and got
+    no nearer by STALL_PROGRESS_PX (None: it is within `done_px`, or getting nearer)."""
+
+    def __init__(self) -> None:
+        self.since: float | None = None
+        self.ref: float | None = None
+
+    def stalled_for(self, t: float, d: float, done_px: float) -> float:
+        if d <= done_px:
+            self.since = self.ref = None
+        elif self.ref is None or d < self.ref - STALL_PROGRESS_PX:
+            self.since, self.ref = t, d        # far, but getting nearer
+        return 0.0 if self.since is None else t - self.since
+
+
 class GripSequencer:
     def __init__(self, n_wires: int, cfg: GripperLogicConfig):
         self.n = n_wires
@@ -293,10 +309,10 @@ class GripSequencer:
                 return self._lost(t, i)
         else:
             self.lost_since = None
-        if self._blocked(t, x, y, st, pushing):
-            return self._lost(t, i)
         gx, gy = grooves[i]
         ex, ey = wx - gx, wy - gy
+        if self._blocked(t, x, y, st, pushing, math.sqrt(ex * ex + ey * ey)):
+            return self._lost(t, i)
         if ex * ex + ey * ey <= self.seat_r2 and at_rest:
             self.grip = False
             self.phase = Phase.RELEASE
@@ -314,33 +330,36 @@ class GripSequencer:
         return (Decision.LOST_GRIP, i)
 
     def _clear_stall(self) -> None:
-        """MANIPULATE's stall check from scratch: far from x_o without getting nearer
-        (since, and how far then), and the torque at its limit (since)."""
-        self.stalled_since: float | None = None
-        self.stall_ref: float | None = None
+        """MANIPULATE's stall checks from scratch: the jaws far from x_o, the held tip
+        far from its groove, each without getting nearer, and the torque at its limit
+        (since)."""
+        self.jaws_progress = _Progress()
+        self.tip_progress = _Progress()
         self.pushing_since: float | None = None
 
     def _blocked(self, t: float, x: float, y: float, st: CompositeState,
-                 pushing: bool) -> bool:
+                 pushing: bool, tip_to_groove_px: float) -> bool:
         """The carry has stopped short, for `stall_s`: the jaws farther than `stall_px`
-        from x_o and no nearer by STALL_PROGRESS_PX since, or the torque at its limit on
-        some axis all that time. In the service unseen cables 69935, 69942 and 69946
-        were carried against something for 15 s, the shoulder at its limit (12 N·m),
-        the arm still or shaking in place 90 px from x_o or 10 px, until the cable's
-        timeout."""
+        from x_o and no nearer by STALL_PROGRESS_PX since, the held wire's tip farther
+        than `seat_tol_px` from its groove and no nearer either, or the torque at its
+        limit on some axis all that time. In the service unseen cables 69935, 69942 and
+        69946 were carried against something for 15 s, the shoulder at its limit
+        (12 N·m), the arm still or shaking in place 90 px from x_o or 10 px, until the
+        cable's timeout. Unseen cable 78497 held a wire whose tip was taken to lie
+        285 px from the jaws (the estimate had jumped to a misreading while they shut,
+        then lapsed): x_o came to rest on the jaws, and the tip, taken to move with
+        them, stayed 31 px from its groove for 16 s, until the timeout."""
         limit = self.cfg.stall_s
         if limit <= 0.0:
             return False
         d = math.hypot(st.x_o[0] - x, st.x_o[1] - y)
-        if d <= self.cfg.stall_px:
-            self.stalled_since = self.stall_ref = None
-        elif self.stall_ref is None or d < self.stall_ref - STALL_PROGRESS_PX:
-            self.stalled_since, self.stall_ref = t, d        # far, but getting nearer
         if not pushing:
             self.pushing_since = None
         elif self.pushing_since is None:
             self.pushing_since = t
-        return ((self.stalled_since is not None and t - self.stalled_since >= limit)
+        return (self.jaws_progress.stalled_for(t, d, self.cfg.stall_px) >= limit
+                or self.tip_progress.stalled_for(t, tip_to_groove_px,
+                                                 self.cfg.seat_tol_px) >= limit
                 or (self.pushing_since is not None and t - self.pushing_since >= limit))
 
     def _out_of_reach(self, x: float, y: float, wx: float, wy: float) -> bool:
