@@ -420,32 +420,45 @@ def test_a_carry_that_does_not_move_lets_the_wire_go_to_grasp_it_again(ctrl, cfg
     assert np.linalg.norm(out.x_o - out.x) > g.stall_px   # eq. (8) still wanted it moved
 
 
-def test_a_carry_pushing_at_the_torque_limit_lets_the_wire_go(cfg):
-    """The other half of the stall check: near x_o (within `stall_px`) but with the
-    torque clipped at its limit all along (unseen cable 69942 in the service: the arm
-    still 10 px from x_o, the shoulder at 12 N·m). Here every torque is clipped and the
-    distance criteria are out of play: the jaws' to x_o by `stall_px`, the tip's to its
-    groove by a tip that keeps getting nearer it."""
+def _stuck_carry(cfg, tau_max: float, tip_at):
+    """Red grasped with the arm held on its first tip and the jaws' distance to x_o out
+    of play (`stall_px` huge); Red's tip at `tip_at(groove, t)`. Steps until the first
+    lost grip or 1.5 s past `stall_s`: (last output, t then, t of the grasp)."""
     grip = cfg.controller.grip.model_copy(update={"stall_px": 1e6})
     c2 = cfg.model_copy(update={
         "controller": cfg.controller.model_copy(update={"grip": grip}),
-        "robot": cfg.robot.model_copy(update={"tau_max": [1e-3, 1e-3, 1e-3]})})
+        "robot": cfg.robot.model_copy(update={"tau_max": [tau_max] * 3})})
     ctrl = TwoLevelController.from_config(c2)
     wires = ctrl.grooves_px + 100.0
     q = ctrl.robot.q_at_pixel(wires[0], 0.002)
     t, out, closed, t_grasped = 0.0, None, False, None
-    while t < 1.0 + c2.controller.grip.stall_s + 0.5:
-        nearing = wires.copy()
-        nearing[0] = ctrl.grooves_px[0] + 100.0 * (1.0 - 0.025 * t)
-        out = ctrl.step(t, q, np.zeros(3), nearing, closed)
+    while t < 1.0 + grip.stall_s + 0.5:
+        w = wires.copy()
+        w[0] = tip_at(ctrl.grooves_px[0], t)
+        out = ctrl.step(t, q, np.zeros(3), w, closed)
         closed = closed or out.phase in (Phase.CLOSE, Phase.MANIPULATE)
         if out.event == (Decision.GRASPED, 0):
             t_grasped = t
         if out.event is not None and out.event[0] is Decision.LOST_GRIP:
             break
         t += 0.001
+    return out, t, t_grasped
+
+
+def _nearing(groove, t):
+    """A tip that keeps getting nearer its groove, slowly (2.8 px/s)."""
+    return groove + 100.0 * (1.0 - 0.025 * t)
+
+
+def test_a_carry_pushing_at_the_torque_limit_lets_the_wire_go(cfg):
+    """The other half of the stall check: near x_o (within `stall_px`) but with the
+    torque clipped at its limit all along (unseen cable 69942 in the service: the arm
+    still 10 px from x_o, the shoulder at 12 N·m). Here every torque is clipped and the
+    distance criteria are out of play: the jaws' to x_o by `stall_px`, the tip's to its
+    groove by a tip that keeps getting nearer it."""
+    out, t, t_grasped = _stuck_carry(cfg, 1e-3, _nearing)
     assert t_grasped is not None and out.event == (Decision.LOST_GRIP, 0)
-    assert t - t_grasped == pytest.approx(c2.controller.grip.stall_s, abs=0.01)
+    assert t - t_grasped == pytest.approx(cfg.controller.grip.stall_s, abs=0.01)
 
 
 def test_a_carried_tip_that_gets_no_nearer_its_groove_lets_the_wire_go(cfg):
@@ -455,30 +468,8 @@ def test_a_carried_tip_that_gets_no_nearer_its_groove_lets_the_wire_go(cfg):
     the timeout. With the jaws' distance to x_o and the torque out of play, a held tip
     farther than `seat_tol_px` from its groove and no nearer for `stall_s` is a lost
     grip; one that keeps getting nearer is not."""
-    grip = cfg.controller.grip.model_copy(update={"stall_px": 1e6})
-    c2 = cfg.model_copy(update={
-        "controller": cfg.controller.model_copy(update={"grip": grip}),
-        "robot": cfg.robot.model_copy(update={"tau_max": [1e6, 1e6, 1e6]})})
-
-    def carry(tip_at):
-        ctrl = TwoLevelController.from_config(c2)
-        wires = ctrl.grooves_px + 100.0
-        q = ctrl.robot.q_at_pixel(wires[0], 0.002)
-        t, out, closed, t_grasped = 0.0, None, False, None
-        while t < 1.0 + grip.stall_s + 0.5:
-            w = wires.copy()
-            w[0] = tip_at(ctrl.grooves_px[0], t)
-            out = ctrl.step(t, q, np.zeros(3), w, closed)
-            closed = closed or out.phase in (Phase.CLOSE, Phase.MANIPULATE)
-            if out.event == (Decision.GRASPED, 0):
-                t_grasped = t
-            if out.event is not None and out.event[0] is Decision.LOST_GRIP:
-                break
-            t += 0.001
-        return out, t, t_grasped
-
-    out, t, t_grasped = carry(lambda g, t: g + 100.0)
+    out, t, t_grasped = _stuck_carry(cfg, 1e6, lambda groove, t: groove + 100.0)
     assert t_grasped is not None and out.event == (Decision.LOST_GRIP, 0)
-    assert t - t_grasped == pytest.approx(grip.stall_s, abs=0.01)
-    out, _, t_grasped = carry(lambda g, t: g + 100.0 * (1.0 - 0.025 * t))
+    assert t - t_grasped == pytest.approx(cfg.controller.grip.stall_s, abs=0.01)
+    out, _, t_grasped = _stuck_carry(cfg, 1e6, _nearing)
     assert t_grasped is not None and out.phase is Phase.MANIPULATE
