@@ -75,10 +75,11 @@ class GripSequencer:
         self.lost_since: float | None = None
         self._clear_stall()
         self.wait_since: float | None = None   # WAIT for a target never seen, since
-        # GRASP: how long the gripper has been sent to each wire since its last grasp,
-        # and (target, t) at the last step of the approach under way
+        # GRASP: how long the gripper has been sent to each wire since its last grasp;
+        # the wire and the time of the last step of the approach under way (None: none)
         self.approach_s = [0.0] * self.n
-        self._approaching: tuple[int, float] | None = None
+        self._approach_wire: int | None = None
+        self._approach_t = 0.0
         # a wire held behind its tip: lost when its tip is farther than this from the
         # jaws (set by the controller at the grasp; 0: eq. (3) alone decides)
         self.reach_px = 0.0
@@ -409,10 +410,9 @@ class GripSequencer:
         then read at two places in turn, each made unsure as the jaws came near — sent
         the arm between them, and home and back, for 9 s and 16 s with no grasp to
         count, until the cable's timeout (unseen cables 78038, 77280)."""
-        last = self._approaching
-        if last is not None and last[0] == target:
-            self.approach_s[target] += t - last[1]
-        self._approaching = (target, t)
+        if self._approach_wire == target:
+            self.approach_s[target] += t - self._approach_t
+        self._approach_wire, self._approach_t = target, t
         if 0.0 < self.cfg.approach_limit_s <= self.approach_s[target]:
             self.fault = f"approach_limit:{target}"
 
@@ -424,7 +424,7 @@ class GripSequencer:
         if target is None or known[target]:
             self.wait_since = None
         if target is None or not known[target]:
-            self._approaching = None
+            self._approach_wire = None
         if target is None:
             self.phase = Phase.HOME
             if not self.home_reported and home_dist2 <= 4.0 and at_rest:
@@ -441,7 +441,7 @@ class GripSequencer:
         wx, wy = approach[target]
         ex, ey = x - wx, y - wy
         if ex * ex + ey * ey <= self.close_r2 and at_rest:
-            self._approaching = None
+            self._approach_wire = None
             self.grip = True
             self.held = target
             self.phase = Phase.CLOSE
