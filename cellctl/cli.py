@@ -6,7 +6,7 @@ import argparse
 import json
 import sys
 
-from cellctl.config import DEFAULT_CONFIG, ConfigError, load_config
+from cellctl.config import DEFAULT_CONFIG, ConfigError, ignored_settings, load_config
 
 
 def _cmd_config_check(args) -> int:
@@ -24,6 +24,8 @@ def _cmd_config_check(args) -> int:
     if problems:
         print(f"{args.path}: {len(problems)} problem(s)", file=sys.stderr)
         return 1
+    for note in ignored_settings(cfg):
+        print(f"{args.path}: note: {note}")
     print(f"{args.path}: ok (cell {cfg.cell.line}/{cfg.cell.name}, recipe {recipe.name}: "
           f"{', '.join(recipe.colors)})")
     return 0

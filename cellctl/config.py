@@ -11,6 +11,7 @@ Secrets (API tokens) and the bind host/port are meant to come from there, e.g.
 
 from __future__ import annotations
 
+import logging
 import os
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -333,14 +334,14 @@ class SimGripperConfig(_Strict):
     stroke_m: PositiveFloat = 0.004     # the paper's gripper
     capture_radius_m: PositiveFloat = 0.0008  # a tip, or the wire, this near the jaws' centre
     capture_speed_m_s: PositiveFloat = 0.03   # closing while faster than this misses
-    # accepted for old configs, not used: the clamp is a MuJoCo connect (README)
-    stiffness_n_m: PositiveFloat = 200.0
+    # accepted for old configs and ignored, with a note (IGNORED_SETTINGS)
+    stiffness_n_m: PositiveFloat | None = None
 
 
 class SimGrooveConfig(_Strict):
     capture_radius_m: PositiveFloat = 0.001
     retention_force_n: PositiveFloat = 0.3
-    stiffness_n_m: PositiveFloat = 300.0  # accepted for old configs, not used (README)
+    stiffness_n_m: PositiveFloat | None = None   # ignored, with a note (IGNORED_SETTINGS)
 
 
 class SimConfig(_Strict):
@@ -610,6 +611,31 @@ def _format_errors(err: ValidationError, lines: dict[tuple, int],
     return problems
 
 
+# Settings older configs may carry that no longer do anything: accepted, so that such a
+# config still loads, but each one given is named by `ignored_settings` (printed by
+# `cellctl config check`, logged at load) rather than silently dropped.
+IGNORED_SETTINGS: dict[tuple[str, ...], str] = {
+    ("sim", "gripper", "stiffness_n_m"):
+        "ignored: the simulated clamp is a MuJoCo connect constraint, as stiff as the "
+        "timestep allows",
+    ("sim", "groove", "stiffness_n_m"):
+        "ignored: the simulated groove holds the tip with a MuJoCo connect constraint "
+        "whose give (~0.3 mm under the wire's own pull) is not set by a stiffness",
+}
+
+
+def ignored_settings(cfg: CellConfig) -> list[str]:
+    """The settings of IGNORED_SETTINGS that `cfg` gives, each with why it does nothing."""
+    out = []
+    for path, why in IGNORED_SETTINGS.items():
+        node: Any = cfg
+        for key in path:
+            node = getattr(node, key)
+        if node is not None:
+            out.append(f"{'.'.join(path)}: {why}")
+    return out
+
+
 def load_config(path: str | os.PathLike | None = None,
                 environ: dict[str, str] | None = None) -> CellConfig:
     """Load and validate a cell configuration; raises ConfigError naming every problem."""
@@ -636,6 +662,8 @@ def load_config(path: str | os.PathLike | None = None,
     problems += [(where, msg) for where, msg in _recipe_geometry_problems(cfg, recipe)]
     if problems:
         raise ConfigError(str(p), problems)
+    for note in ignored_settings(cfg):
+        logging.getLogger("cellctl.config").warning("%s: %s", p, note)
     return cfg
 
 

@@ -66,6 +66,21 @@ def test_config_check_names_the_problem_and_exits_1(tmp_path, base):
     assert r.returncode == 1 and "camera.fps" in r.stderr and "Traceback" not in r.stderr
 
 
+def test_a_setting_that_does_nothing_loads_with_a_note_naming_it(tmp_path, base, root, caplog):
+    base = base.replace("recipes_dir: recipes", f"recipes_dir: {root / 'config' / 'recipes'}")
+    assert "stiffness_n_m" not in base
+    assert "\nsim:\n" in base and "\n  groove:" not in base
+    p = write(tmp_path, base.replace("\nsim:\n", "\nsim:\n  groove:\n    stiffness_n_m: 3000\n"))
+    with caplog.at_level("WARNING", logger="cellctl.config"):
+        load_config(p)
+    assert "sim.groove.stiffness_n_m: ignored" in caplog.text
+    r = subprocess.run([sys.executable, "-m", "cellctl.cli", "config", "check", str(p)],
+                       capture_output=True, text=True, timeout=30)
+    assert r.returncode == 0, r.stderr
+    assert "note: sim.groove.stiffness_n_m: ignored" in r.stdout
+    assert "sim.gripper.stiffness_n_m" not in r.stdout
+
+
 def cellctl(*args, cwd=None, timeout=30):
     return subprocess.run([sys.executable, "-m", "cellctl.cli", *args], capture_output=True,
                           text=True, cwd=cwd, timeout=timeout)
