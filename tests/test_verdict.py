@@ -1,13 +1,14 @@
 """When a cable is done (cellctl.runtime.verdict), and the doubts the vision process
 publishes for it: a seated wire's unsure sightings counted off its groove, sure ones
-beyond the estimator's gate waiting for their confirmation."""
+beyond the estimator's gate waiting for their confirmation, nothing seen in its
+groove since it was seated."""
 
 import itertools
 import math
 
 import numpy as np
 
-from cellctl.runtime.verdict import HomeVerdict
+from cellctl.runtime.verdict import HomeVerdict, doubted_wires
 from cellctl.vision.estimator import TipEstimator
 from cellctl.vision.pipeline import SteadySightings, WireTip
 
@@ -71,6 +72,40 @@ def test_unsure_sightings_counted_off_the_groove_are_a_doubt():
     assert not steady.counting_off(0, 625.0, 650.0, off_px=16.0)   # at its groove
     steady.forget()
     assert not steady.counting_off(0, *groove, off_px=16.0)
+
+
+def test_a_seated_wire_seen_only_off_its_groove_since_it_was_seated_is_a_doubt():
+    """Unseen cable 79149: Black, released 30 px short of its groove, sprang back to
+    lie 110 px away and was read there at 0.04-0.15 only; nothing was seen in its
+    groove, and the cell went home with it out. A wire seen nowhere is no such doubt
+    (a black one in its dark slot can show nothing: unseen cable 79000)."""
+    groove = (531.0, 719.0)
+    steady = SteadySightings(1, min_confidence=0.5, grooves_px=[groove])
+    est = TipEstimator(1, 1 / 60, gate_px=20.0, confirm_frames=3)
+    lying = WireTip("black", 642.0, 693.0, True, 0.1)
+    hidden = WireTip("black", None, None, False, 0.0)
+
+    def doubted(tip, seated):
+        steady.rows([tip], [True], [seated])
+        return doubted_wires([seated], [groove], steady, est, off_px=16.0)
+
+    assert doubted(lying, False) == []          # not seated: nothing to doubt
+    assert doubted(hidden, True) == []          # seated, seen nowhere: no evidence
+    assert doubted(lying, True) == [0]          # seen only far off its groove
+    assert doubted(hidden, True) == [0]         # ... within the last half second
+    for _ in range(SteadySightings.SEEN_OFF_FRAMES):
+        doubted(hidden, True)
+    assert doubted(hidden, True) == []          # ... and no longer
+    # seen in its groove, even unsure and covered: no doubt, and sightings far off
+    # after it (a wire laid over it later, its end read where it goes under) raise
+    # none again
+    assert doubted(lying, True) == [0]
+    assert doubted(WireTip("black", 536.0, 712.0, True, 0.1, covered=True), True) == []
+    assert doubted(lying, True) == []
+    assert doubted(hidden, False) == []         # called out: seated again, seen again
+    assert doubted(lying, True) == [0]
+    steady.forget()
+    assert not steady.unseen_in_groove(0)
 
 
 def test_a_jump_waiting_for_its_confirmation_is_a_doubt():
@@ -219,6 +254,22 @@ def test_a_wire_let_go_to_realign_another_is_followed_where_it_is_seen():
     black = [e for e in s["events"] if e["wire"] == "black"]
     assert [e["kind"] for e in black][:2] == ["grasped", "released"]
     assert black[-1]["kind"] == "seated"
+
+
+def test_a_wire_released_short_of_its_groove_and_never_seen_there_is_taken_again():
+    """Unseen cable 79149: Black, caught a millimetre behind its tip, was released with
+    its tip 30 px short of its groove, sprang back onto the dark fixture and was read
+    there at 0.04-0.15 only; taken for seated, with nothing seen in its groove, the
+    cable was done with Black out. Now that is a doubt at home: Black is called out,
+    grasped where it lies and seated."""
+    from cellctl.config import load_config
+    from cellctl.simrun import run
+
+    s = run(load_config(None), "random", None, 79149, vision="pipeline").summary
+    assert s["success"], s["fault"]
+    black = [e["kind"] for e in s["events"] if e["wire"] == "black"]
+    assert black.count("grasped") >= 2 and black[-1] == "seated"
+    assert all(w["seated"] for w in s["seat_error"])
 
 
 def test_a_wire_called_out_at_home_is_grasped_where_it_lies(monkeypatch):

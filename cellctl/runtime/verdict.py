@@ -105,13 +105,15 @@ def doubted_wires(seated: Sequence[bool], grooves_px, steady, est,
                   off_px: float) -> list[int]:
     """The seated wires that may be out of their grooves while the estimate does not
     say so yet: unsure sightings being counted more than `off_px` off the groove
-    (`steady`: cellctl.vision.pipeline.SteadySightings), or sure ones beyond the
-    estimator's gate waiting for their confirmation."""
+    (`steady`: cellctl.vision.pipeline.SteadySightings), sure ones beyond the
+    estimator's gate waiting for their confirmation, or none at all in the groove
+    since the wire was seated."""
     out = []
     for i, s in enumerate(seated):
         if not s:
             continue
         gx, gy = grooves_px[i]
-        if steady.counting_off(i, float(gx), float(gy), off_px) or est.jump_pending(i):
+        if (steady.counting_off(i, float(gx), float(gy), off_px) or est.jump_pending(i)
+                or steady.unseen_in_groove(i)):
             out.append(i)
     return out

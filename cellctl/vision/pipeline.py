@@ -939,12 +939,56 @@ class SteadySightings:
         self._frame = 0
         # per wire: where (x, y) and on which frame its end was last seen covered
         self._covered_at: list[tuple[float, float, int] | None] = [None] * n_wires
+        # per wire: taken for seated by the controller, and whether its end has been
+        # seen in its groove since (`unseen_in_groove`)
+        self._seated = [False] * n_wires
+        self._seen_in_groove = [False] * n_wires
+        self._seen_off_at: list[int | None] = [None] * n_wires   # frame, uncovered, far
 
     def forget(self) -> None:
         """A new cable."""
         self._at = [None] * len(self._at)
         self._count = [0] * len(self._count)
         self._covered_at = [None] * len(self._covered_at)
+        self._seated = [False] * len(self._seated)
+        self._seen_in_groove = [False] * len(self._seen_in_groove)
+        self._seen_off_at = [None] * len(self._seen_off_at)
+
+    SEEN_OFF_FRAMES = 30    # 0.5 s at 60 fps
+
+    def unseen_in_groove(self, i: int) -> bool:
+        """Whether wire i is taken for seated while its end has not been seen in its
+        groove (within half of `far_px`, at any confidence, covered or not) on any
+        frame since it was, and has been seen, uncovered, more than `far_px` from it
+        within SEEN_OFF_FRAMES. The controller seats a wire when the jaws open over its
+        groove; one that was not in them, or sprang out as they opened, lies elsewhere
+        (unseen cable 79149: Black, caught a millimetre behind its tip and released
+        with its tip 30 px short of its groove, sprang back to lie on the dark fixture
+        110 px away, read there at 0.04-0.15 only, and the cell went home with it
+        out). Not a wire seen nowhere: a black one in its dark groove slot can show
+        nothing at all, and doubted, it was called out and seated again until
+        `reseat_limit` (unseen cable 79000, on a build that doubted that too: 21 more
+        failures in 800 cables)."""
+        seen_off = self._seen_off_at[i]
+        return (self._seated[i] and not self._seen_in_groove[i] and seen_off is not None
+                and self._frame - seen_off <= self.SEEN_OFF_FRAMES)
+
+    def _note_in_groove(self, tips: list[WireTip], seated) -> None:
+        if seated is None or self.grooves_px is None:
+            return
+        for i, t in enumerate(tips):
+            if not seated[i]:
+                self._seated[i] = self._seen_in_groove[i] = False
+                self._seen_off_at[i] = None
+                continue
+            self._seated[i] = True
+            if not t.visible or t.at_gripper or self._seen_in_groove[i]:
+                continue
+            gx, gy = self.grooves_px[i]
+            d2 = (t.x - gx) ** 2 + (t.y - gy) ** 2
+            self._seen_in_groove[i] = d2 <= self.near2
+            if d2 > self.far2 and not t.covered:
+                self._seen_off_at[i] = self._frame
 
     def counting_off(self, i: int, x: float, y: float, off_px: float) -> bool:
         """Whether wire i's unsure sightings are being counted at a place farther than
@@ -1016,6 +1060,7 @@ class SteadySightings:
         held_to_sure = list(strict) if lost_track is None else [
             bool(s) and not lost for s, lost in zip(strict, lost_track, strict=True)]
         self._frame += 1
+        self._note_in_groove(tips, seated)
         tips = [self._cover_remembered(i, t, seated) for i, t in enumerate(tips)]
         for i, t in enumerate(tips):
             if not t.visible or t.at_gripper or self._still_in_groove(i, t, seated):
