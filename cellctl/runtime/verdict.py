@@ -106,8 +106,8 @@ def doubted_wires(seated: Sequence[bool], grooves_px, steady, est,
     """The seated wires that may be out of their grooves while the estimate does not
     say so yet: unsure sightings being counted more than `off_px` off the groove
     (`steady`: cellctl.vision.pipeline.SteadySightings), sure ones beyond the
-    estimator's gate waiting for their confirmation, or none at all in the groove
-    since the wire was seated."""
+    estimator's gate waiting for their confirmation, or none in the groove since the
+    wire was seated while it was just seen far off it (`unseen_in_groove`)."""
     out = []
     for i, s in enumerate(seated):
         if not s:

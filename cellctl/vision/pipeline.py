@@ -973,7 +973,14 @@ class SteadySightings:
         return (self._seated[i] and not self._seen_in_groove[i] and seen_off is not None
                 and self._frame - seen_off <= self.SEEN_OFF_FRAMES)
 
+    def _groove_d2(self, i: int, t: WireTip) -> float:
+        """Squared distance (px²) of sighting t from wire i's groove."""
+        gx, gy = self.grooves_px[i]
+        return (t.x - gx) ** 2 + (t.y - gy) ** 2
+
     def _note_in_groove(self, tips: list[WireTip], seated) -> None:
+        """Keep, per seated wire, whether its end was seen in its groove since it was
+        seated, and the last frame it was seen uncovered far off it."""
         if seated is None or self.grooves_px is None:
             return
         for i, t in enumerate(tips):
@@ -984,8 +991,7 @@ class SteadySightings:
             self._seated[i] = True
             if not t.visible or t.at_gripper or self._seen_in_groove[i]:
                 continue
-            gx, gy = self.grooves_px[i]
-            d2 = (t.x - gx) ** 2 + (t.y - gy) ** 2
+            d2 = self._groove_d2(i, t)
             self._seen_in_groove[i] = d2 <= self.near2
             if d2 > self.far2 and not t.covered:
                 self._seen_off_at[i] = self._frame
@@ -1007,16 +1013,13 @@ class SteadySightings:
         edges may read as a dark wire's end, but not as one running under another."""
         if seated is None or not seated[i] or self.grooves_px is None or not t.covered:
             return False
-        gx, gy = self.grooves_px[i]
-        return (t.x - gx) ** 2 + (t.y - gy) ** 2 <= self.near2
+        return self._groove_d2(i, t) <= self.near2
 
     def _floor(self, i: int, t: WireTip, seated) -> float:
         """The confidence above which wire i's sighting t counts."""
         if seated is None or not seated[i] or self.grooves_px is None or t.covered:
             return self.floor
-        gx, gy = self.grooves_px[i]
-        far = (t.x - gx) ** 2 + (t.y - gy) ** 2 > self.far2
-        return self.far_floor if far else self.floor
+        return self.far_floor if self._groove_d2(i, t) > self.far2 else self.floor
 
     COVER_MEMORY_FRAMES = 30    # 0.5 s at 60 fps
 
