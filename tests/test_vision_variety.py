@@ -205,3 +205,42 @@ def test_a_half_masked_black_end_is_read_on_its_axis(cfg):
     u, v = f.truth.tips_px[black]
     assert t.visible and t.confidence >= cfg.vision.min_confidence, t
     assert math.hypot(t.x - u, t.y - v) < 2.0, t
+
+
+def _sure_and_near(cfg, seed: int, light: int, name: str, within_px: float) -> None:
+    """Wire `name` of bench vision cable `seed` in lighting `light` is read sure and
+    within `within_px` of its tip."""
+    from cellctl.bench.vision import _frames
+
+    for _seed, cable_cfg, recipe, f, k, _style in _frames(cfg, 1, seed, varied=True):
+        if k != light:
+            continue
+        det = WireDetector.from_config(cable_cfg, recipe, colors=ColorTable.from_recipe(recipe))
+        i = recipe.colors.index(name)
+        t = det.detect(f.image)[i]
+        u, v = f.truth.tips_px[i]
+        assert t.visible and t.confidence >= cfg.vision.min_confidence, t
+        assert math.hypot(t.x - u, t.y - v) < within_px, t
+        return
+    raise AssertionError(f"no frame in lighting {light}")
+
+
+@pytest.mark.parametrize(("seed", "light", "name"), [(7026, 0, "white"), (7031, 1, "black")])
+def test_a_round_end_is_read_at_its_tip_not_where_it_narrows(cfg, seed, light, name):
+    """Bench vision cable 7026: White's round end over tinned copper; 7031: Black's
+    round end on the dark fixture. A round end is less than 70 % of a wire's width for
+    its last ~0.7 radii, so the mask narrows there and the crossing to what lies beyond
+    is that far on; half-way to it the cap is narrower than a wire, and the crossing
+    was taken for a bare conductor's end: both read 7 px short of their tips at 0.3.
+    The section a quarter of the way, wider than a conductor, tells them apart."""
+    _sure_and_near(cfg, seed, light, name, 2.5)
+
+
+@pytest.mark.parametrize("seed", [6016, 6022])
+def test_an_end_whose_mask_leans_is_read_on_the_wire_s_own_axis(cfg, seed):
+    """Bench vision cables 6016 and 6022 in the blurred, noisy sixth lighting: Black's
+    lit side is out of its band and the end's mask is lopsided, so the mask's axis is
+    ~30° off the wire's; the sections' centres gave the wire's, but too far from the
+    mask's to be believed, and the tip was read 10 px across from it at 0.92. Measured
+    straight across, every section shows the wire's width: that axis is taken."""
+    _sure_and_near(cfg, seed, 5, "black", 2.5)

@@ -18,14 +18,19 @@ Given the wire's mask pixels near its free end and the lighting-normalised image
    mask alone would not do: shading or the specular stripe can leave one side of a
    tube out of its colour's band (black's), and the wire's end then looks shifted
    sideways. With one edge against something as dark as the wire (black on the
-   fixture), that edge and the wire's half-width, with less confidence.
+   fixture), that edge and the wire's half-width, with less confidence. The line may
+   turn from the mask's direction by up to ~25°, or ~45° where every section measured
+   straight across it shows the wire's width (the mask's axis leans where a side of
+   the wire is out of its band).
 4. Exactly: the image's colour along the axis crosses halfway from the insulation's
    colour to whatever lies beyond it (where the axis shows no clean crossing, the
    mean of two lines a third of a radius either side). A straight edge blurred by the
    optics crosses halfway at the edge, so this needs no model of the cut's shape:
    flat, angled and round ends, on the table, the fixture or bare copper, all come
    out on the insulation's end. A crossing well beyond the narrowing of step 2 counts
-   only if the silhouette there is still a wire's width.
+   only if the silhouette there is still a wire's width — or, within a radius of it
+   (a round end narrows that far before its tip), wider than a bare conductor a
+   quarter of the way.
 
 The confidence says how much the end looks like a wire's own end: the end region's
 fill of a wire's width, the contrast of the crossing, the width of the section behind
@@ -271,11 +276,43 @@ def _silhouette_axis(image, ux, uy, q0, s_end, r, c_in):
         _mx, _my, ax, ay = principal_axis(pts[:, 0], pts[:, 1])
         if ax * ux + ay * uy < 0:
             ax, ay = -ax, -ay
-        if ax * ux + ay * uy > 0.9:      # within ~25° of the mask's: the same wire
+        cos = ax * ux + ay * uy
+        if cos > 0.9 or (cos > TURN_CHECK_COS
+                         and _straight_across(image, ax, ay, pts.mean(axis=0), end, r, c_in)):
             ux, uy = ax, ay
             origin = pts.mean(axis=0)
     q_new = float(-origin[0] * uy + origin[1] * ux)
     return ux, uy, q_new, float(end @ np.array([ux, uy])), sure
+
+
+# A round end narrows below NARROW of the wire's width ~0.7 radii before its tip (a
+# half-disk is 70 % wide there), so its crossing lies that far beyond the narrowing,
+# and half-way to it the cap is only ~1.4 radii wide: less than a wire's width, yet
+# wider than a bare conductor (~1.1). A crossing this close is insulation where the
+# section a quarter of the way there is wider than a conductor. (Unseen bench vision
+# cables 7013, 7016, 7026: white round ends over tinned copper read 6-7 px short at
+# 0.3; 7031: black round end on the dark fixture.)
+ROUND_END_R = 0.85       # the farthest (radii) a round end's crossing lies past its narrowing
+ROUND_END_WIDTH_R = 1.25  # its width (radii) a quarter of the way: a conductor's is ~1.0
+
+
+# The mask's own axis can be ~30° off where a side of the wire is out of its band (a
+# black wire's lit side in a blurred, noisy frame) and the end's mask is lopsided; the
+# line through the sections' centres is then the wire's, but farther from the mask's
+# than a neighbour's edge could pull it. Taken where, measured straight across it, every
+# section shows both edges a wire's width apart. (Unseen bench vision cables 6016 and
+# 6022: Black read 10 px across from its tip, sure, in the sixth lighting.)
+TURN_CHECK_COS = 0.7
+
+
+def _straight_across(image, ax: float, ay: float, through, end, r: float, c_in) -> bool:
+    """Whether the silhouette across direction (ax, ay), on the line through `through`,
+    is a wire's width at every section SECTIONS_R behind `end`."""
+    s_end = float(end[0] * ax + end[1] * ay)
+    q0 = float(-through[0] * ay + through[1] * ax)
+    edges = _silhouette_edges(image, [s_end - k * r for k in SECTIONS_R], ax, ay, q0, r,
+                              c_in)
+    return all(_plausible(lo, hi, r, tight=True) for lo, hi in edges)
 
 
 def _insulation_between(image, f: np.ndarray, s: np.ndarray, s_from: float, s_to: float,
@@ -283,12 +320,19 @@ def _insulation_between(image, f: np.ndarray, s: np.ndarray, s_from: float, s_to
     """Insulation runs on from s_from, where the mask narrowed, to the crossing at
     s_to: the silhouette midway is a wire's width (a bare conductor is about half of
     it, whatever its colour: tinned copper on white looks white when it saturates),
-    or, where the silhouette shows no edges, the colour on the way (f: 0 on the
-    insulation's colour, 1 on what lies beyond) stays the insulation's."""
-    ((low, high),) = _silhouette_edges(image, [0.5 * (s_from + s_to)], ux, uy, q0, r,
-                                       c_in)
+    or the crossing is close enough to be a round end's and the silhouette a quarter
+    of the way is wider than a conductor, or, where the silhouette shows no edges, the
+    colour on the way (f: 0 on the insulation's colour, 1 on what lies beyond) stays
+    the insulation's."""
+    quarter, mid = _silhouette_edges(image, [s_from + 0.25 * (s_to - s_from),
+                                             0.5 * (s_from + s_to)], ux, uy, q0, r, c_in)
+    low, high = mid
     if low is not None and high is not None:
-        return high - low >= 1.5 * r
+        if high - low >= 1.5 * r:
+            return True
+        q_low, q_high = quarter
+        return (s_to - s_from <= ROUND_END_R * r and q_low is not None and q_high is not None
+                and q_high - q_low >= ROUND_END_WIDTH_R * r)
     span = (s >= s_from) & (s <= s_to - 0.3 * r)
     return not (span.any() and float(f[span].mean()) > 0.15)
 
