@@ -244,3 +244,13 @@ def test_an_end_whose_mask_leans_is_read_on_the_wire_s_own_axis(cfg, seed):
     mask's to be believed, and the tip was read 10 px across from it at 0.92. Measured
     straight across, every section shows the wire's width: that axis is taken."""
     _sure_and_near(cfg, seed, 5, "black", 2.5)
+
+
+def test_a_conductor_of_a_colour_between_insulation_and_table_is_not_insulation(cfg):
+    """Bench vision cable 9009, second lighting: White's angled end with a millimetre of
+    tinned copper beyond it. Along the axis the colour steps from white to the
+    conductor's grey, holds there, then falls to the table's; half-way from white to
+    the table lies on the conductor, and the tip was read there, 8 px out, at 1.0. A
+    level held part-way before the half-way crossing is something beyond the
+    insulation: the tip is the first step."""
+    _sure_and_near(cfg, 9009, 1, "white", 2.5)

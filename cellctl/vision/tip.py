@@ -30,7 +30,9 @@ Given the wire's mask pixels near its free end and the lighting-normalised image
    out on the insulation's end. A crossing well beyond the narrowing of step 2 counts
    only if the silhouette there is still a wire's width — or, within a radius of it
    (a round end narrows that far before its tip), wider than a bare conductor a
-   quarter of the way.
+   quarter of the way. Where the colour, before its half-way crossing, holds a level
+   part-way for half a radius (a conductor whose colour lies between the insulation's
+   and the table's: tinned copper beyond white), the tip is the first step, onto it.
 
 The confidence says how much the end looks like a wire's own end: the end region's
 fill of a wire's width, the contrast of the crossing, the width of the section behind
@@ -117,7 +119,8 @@ def _sample(img: np.ndarray, px: np.ndarray, py: np.ndarray) -> np.ndarray:
 
 
 def _crossing(profile: np.ndarray, s: np.ndarray, c_in: np.ndarray,
-              outside: np.ndarray, s_from: float) -> tuple[float, float, np.ndarray] | None:
+              outside: np.ndarray, s_from: float, plateau_len: float = math.inf
+              ) -> tuple[float, float, np.ndarray] | None:
     """(s where the profile first crosses halfway from the insulation's colour c_in to
     what lies beyond it, from s_from on; the contrast between the two; the profile as
     the fraction of the way from one to the other), or None: no
@@ -136,9 +139,38 @@ def _crossing(profile: np.ndarray, s: np.ndarray, c_in: np.ndarray,
     if len(k) == 0:
         return None
     j = start + int(k[0])
+    level = 0.5
+    first = _first_step(f, s, start, j, plateau_len)
+    if first is not None:
+        j, level = first
     f0, f1 = f[j - 1], f[j]
-    t = 0.0 if f1 == f0 else (0.5 - f0) / (f1 - f0)
+    t = 0.0 if f1 == f0 else (level - f0) / (f1 - f0)
     return float(s[j - 1] + t * (s[j] - s[j - 1])), contrast, f
+
+
+PLATEAU_F = (0.2, 0.5)   # a level between the insulation's colour and what lies beyond
+PLATEAU_R = 0.5          # ... held this long (radii) before the crossing
+
+
+def _first_step(f: np.ndarray, s: np.ndarray, start: int, j: int, plateau_len: float
+                ) -> tuple[int, float] | None:
+    """Where the profile steps off the insulation when, before crossing half-way at j,
+    it holds a level part-way for `plateau_len` or more: something between insulation
+    and background — a bare conductor of a colour between the two (tinned copper on
+    white) — lies beyond the insulation's end. (sample index after the step, the
+    level it crosses: half the plateau's), or None."""
+    lo, hi = PLATEAU_F
+    up = f[start:j] >= lo
+    if not up.any():
+        return None
+    k0 = start + int(np.argmax(up))
+    run = f[k0:j]
+    if s[j - 1] - s[k0] < plateau_len or (run >= hi).any() or (run < lo).any():
+        return None
+    level = 0.5 * float(np.median(run))
+    step = start + int(np.argmax(f[start:j] >= level))
+    # a clean step up through that level, after the line's start on the insulation
+    return (step, level) if step > start and f[step - 1] < level <= f[step] else None
 
 
 def _edges_from(f: np.ndarray, q: np.ndarray) -> np.ndarray:
@@ -428,7 +460,8 @@ def insulation_end(xs: np.ndarray, ys: np.ndarray, ex: float, ey: float, hint_x:
         for dq in offsets:
             q = q0 + dq
             px, py = s * ux - q * uy, s * uy + q * ux
-            hit = _crossing(_sample(image, px, py), s, c_in, outside, s_end - 0.5 * r)
+            hit = _crossing(_sample(image, px, py), s, c_in, outside, s_end - 0.5 * r,
+                            PLATEAU_R * r)
             if hit is not None:
                 found.append(hit)
         if found:
