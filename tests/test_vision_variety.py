@@ -196,15 +196,7 @@ def test_a_half_masked_black_end_is_read_on_its_axis(cfg):
     through all four tilted ~25°, and the flat cut was read at its corner, 10-11 px
     off at 0.8-0.9, in five lightings of six. With two sections that show both edges,
     the axis is fitted through those alone."""
-    from cellctl.bench.vision import _frames
-
-    _seed, cable_cfg, recipe, f, _k, _style = next(_frames(cfg, 1, 1029, varied=True))
-    det = WireDetector.from_config(cable_cfg, recipe, colors=ColorTable.from_recipe(recipe))
-    black = recipe.colors.index("black")
-    t = det.detect(f.image)[black]
-    u, v = f.truth.tips_px[black]
-    assert t.visible and t.confidence >= cfg.vision.min_confidence, t
-    assert math.hypot(t.x - u, t.y - v) < 2.0, t
+    _sure_and_near(cfg, 1029, 0, "black", 2.0)
 
 
 def _sure_and_near(cfg, seed: int, light: int, name: str, within_px: float) -> None:

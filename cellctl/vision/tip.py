@@ -28,8 +28,8 @@ Given the wire's mask pixels near its free end and the lighting-normalised image
    optics crosses halfway at the edge, so this needs no model of the cut's shape:
    flat, angled and round ends, on the table, the fixture or bare copper, all come
    out on the insulation's end. A crossing well beyond the narrowing of step 2 counts
-   only if the silhouette there is still a wire's width — or, within a radius of it
-   (a round end narrows that far before its tip), wider than a bare conductor a
+   only if the silhouette there is still a wire's width — or, within 0.85 radii of it
+   (a round end narrows ~0.7 radii before its tip), wider than a bare conductor a
    quarter of the way. Where the colour, before its half-way crossing, holds a level
    part-way for half a radius (a conductor whose colour lies between the insulation's
    and the table's: tinned copper beyond white), the tip is the first step, onto it.
@@ -125,7 +125,8 @@ def _crossing(profile: np.ndarray, s: np.ndarray, c_in: np.ndarray,
     what lies beyond it, from s_from on; the contrast between the two; the profile as
     the fraction of the way from one to the other), or None: no
     crossing, or the line does not start on the insulation's colour (it runs on the
-    specular stripe, whose end is not the wire's)."""
+    specular stripe, whose end is not the wire's). A level held part-way for
+    `plateau_len` before that crossing moves it back to the first step (_first_step)."""
     c_out = _median(profile[outside], axis=0)
     d = c_out - c_in
     contrast = float(np.linalg.norm(d))
@@ -320,7 +321,7 @@ def _silhouette_axis(image, ux, uy, q0, s_end, r, c_in):
 # A round end narrows below NARROW of the wire's width ~0.7 radii before its tip (a
 # half-disk is 70 % wide there), so its crossing lies that far beyond the narrowing,
 # and half-way to it the cap is only ~1.4 radii wide: less than a wire's width, yet
-# wider than a bare conductor (~1.1). A crossing this close is insulation where the
+# wider than a bare conductor (~1.0-1.1 measured). A crossing this close is insulation where the
 # section a quarter of the way there is wider than a conductor. (Unseen bench vision
 # cables 7013, 7016, 7026: white round ends over tinned copper read 6-7 px short at
 # 0.3; 7031: black round end on the dark fixture.)
