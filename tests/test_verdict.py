@@ -272,6 +272,25 @@ def test_a_wire_released_short_of_its_groove_and_never_seen_there_is_taken_again
     assert all(w["seated"] for w in s["seat_error"])
 
 
+def test_a_wire_pulled_out_and_seen_in_the_open_is_not_kept_seated_by_its_cover():
+    """Unseen cable 81334, varied scenes: seated Green is pulled out of its groove while
+    Black is carried and lies 446 px from it, read there at 1.0 on six frames in seven
+    and covered on the seventh. Each covered frame renewed the memory of a covered end,
+    so the sure sightings between were taken for it; Green stayed "seated" and the
+    cable was done with it out. Now the sure sightings reach the estimator: Green is
+    grasped again and seated."""
+    from cellctl.config import load_config
+    from cellctl.simrun import run
+
+    cfg = load_config(None)
+    cfg = cfg.model_copy(update={"sim": cfg.sim.model_copy(update={"scenes": "varied"})})
+    s = run(cfg, "random", None, 81334, vision="pipeline").summary
+    assert s["success"], s["fault"]
+    green = [e["kind"] for e in s["events"] if e["wire"] == "green"]
+    assert "escaped" in green and green.count("grasped") >= 2 and green[-1] == "seated"
+    assert all(w["seated"] for w in s["seat_error"])
+
+
 def test_a_wire_called_out_at_home_is_grasped_where_it_lies(monkeypatch):
     """With a wait at home too short for the count (0.05 s), a seated Black pulled out
     of its groove just after home, halfway to the gripper (its sightings there unsure),

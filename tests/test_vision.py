@@ -998,6 +998,29 @@ def test_a_seated_end_seen_covered_then_sure_at_that_place_stays_covered():
     assert all(sure_rows(seated=True, gap_frames=40))           # long after
 
 
+def test_a_seated_end_seen_clear_more_often_than_covered_is_not_covered():
+    """Unseen cable 81334 (varied scenes): Green pulled out of its groove lay 446 px
+    from it in the open, read there at 1.0 on six frames in seven and covered at 0.3 on
+    the seventh. Each covered frame renewed the memory of a covered end, so every sure
+    sighting between was taken for it: Green stayed "seated" and the cell went home
+    with it out. Once an end is seen clear at the place more often than covered there,
+    the sure sightings are given as they are."""
+    from cellctl.vision.pipeline import SteadySightings, WireTip
+
+    groove, at = (530.0, 665.0), (271.0, 301.4)
+    steady = SteadySightings(1, min_confidence=0.5, grooves_px=[groove])
+    given = []
+    for k in range(70):
+        covered = k < 6 or k % 7 == 6
+        tip = (WireTip("green", *at, True, 0.3, covered=True) if covered
+               else WireTip("green", *at, True, 1.0))
+        given.append(math.isfinite(steady.rows([tip], [True], [True])[0][0]))
+    # the first clear sightings after six covered ones are still the covered end ...
+    assert not any(given[6:12])
+    # ... and once they outnumber the covered ones, the sure ones reach the estimator
+    assert all(g for k, g in enumerate(given[40:], 40) if k % 7 != 6)
+
+
 class _Posed:
     """The world as one frame of a closed-loop run saw it (wire shapes in metres on the
     table, the tool's image point, the jaws), recorded from that run, for the renderer:

@@ -937,8 +937,10 @@ class SteadySightings:
         self._at: list[tuple[float, float] | None] = [None] * n_wires
         self._count = [0] * n_wires
         self._frame = 0
-        # per wire: where (x, y) and on which frame its end was last seen covered
+        # per wire: where (x, y) and on which frame its end was last seen covered, and
+        # how often it was seen there covered and clear since (`_cover_remembered`)
         self._covered_at: list[tuple[float, float, int] | None] = [None] * n_wires
+        self._cover_tally = [_CoverTally() for _ in range(n_wires)]
         # per wire: taken for seated by the controller, and whether its end has been
         # seen in its groove since (`unseen_in_groove`)
         self._seated = [False] * n_wires
@@ -950,6 +952,7 @@ class SteadySightings:
         self._at = [None] * len(self._at)
         self._count = [0] * len(self._count)
         self._covered_at = [None] * len(self._covered_at)
+        self._cover_tally = [_CoverTally() for _ in self._cover_tally]
         self._seated = [False] * len(self._seated)
         self._seen_in_groove = [False] * len(self._seen_in_groove)
         self._seen_off_at = [None] * len(self._seen_off_at)
@@ -1029,16 +1032,22 @@ class SteadySightings:
         (unseen cable 77905: seated Red, running under White to its groove, read 61 px
         off it where it goes under, covered at 0.3 for 10 frames, then uncovered at 1.0
         for three — taken for out, grasped there by its body, carried and released 3 mm
-        off its groove, until `reseat_limit`)."""
+        off its groove, until `reseat_limit`). Not once the end has been seen there clear
+        more often than covered: a wire pulled out of its groove and lying in the open,
+        read covered on one frame in seven, stayed "seated" on the frames between
+        (unseen cable 81334, varied scenes: Green 446 px from its groove, read there at
+        1.0, and the cell went home with it out)."""
         if not t.visible or t.at_gripper:
             return t
+        c = self._covered_at[i]
+        here = (c is not None and self._frame - c[2] <= self.COVER_MEMORY_FRAMES
+                and (t.x - c[0]) ** 2 + (t.y - c[1]) ** 2 <= self.radius2)
+        tally = self._cover_tally[i]
         if t.covered:
             self._covered_at[i] = (t.x, t.y, self._frame)
+            tally.seen_covered(again=here)
             return t
-        c = self._covered_at[i]
-        if (seated is None or not seated[i] or c is None
-                or self._frame - c[2] > self.COVER_MEMORY_FRAMES
-                or (t.x - c[0]) ** 2 + (t.y - c[1]) ** 2 > self.radius2):
+        if seated is None or not seated[i] or not here or tally.seen_clear():
             return t
         return dataclasses.replace(t, covered=True,
                                    confidence=min(t.confidence, COVERED_END_CONFIDENCE))
@@ -1094,6 +1103,24 @@ class SteadySightings:
             if self._count[i] >= self.frames:
                 held_to_sure[i] = False
         return measurement_rows(tips, self.min_confidence, held_to_sure)
+
+
+@dataclass
+class _CoverTally:
+    """How often a wire's end was seen at the place it was last seen covered: covered,
+    and clear (uncovered) since."""
+
+    covered: int = 0
+    clear: int = 0
+
+    def seen_covered(self, again: bool) -> None:
+        """A covered sighting: at the same place (`again`), or at a new one."""
+        self.covered, self.clear = (self.covered + 1, self.clear) if again else (1, 0)
+
+    def seen_clear(self) -> bool:
+        """A clear sighting at the place; whether clear ones now outnumber covered."""
+        self.clear += 1
+        return self.clear > self.covered
 
 
 def measurement_rows(tips: list[WireTip], min_confidence: float = 0.0,
