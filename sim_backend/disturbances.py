@@ -78,8 +78,11 @@ class CameraFault:
     t_start: float | None = field(default=None)
 
     def active(self, t: float) -> bool:
+        """Whether the fault acts on a frame exposed at t: from the first frame at or
+        after its trigger, for `duration_s` — never before that start, should a frame
+        come with an earlier time."""
         if self.t_start is None:
             if not self.trigger.due(t):
                 return False
             self.t_start = t
-        return t - self.t_start < self.duration_s
+        return 0.0 <= t - self.t_start < self.duration_s

@@ -158,3 +158,18 @@ def test_an_end_between_the_jaws_is_caught_by_its_tip(world):
     hold_arm_at(world, tip, 1000, close_at=800)
     assert world.grasp_points[0] == (world.cfg.sim.wire.segments - 1, 1.0)
     assert world.data.eq_active[world._eq_grip[0]]
+
+
+def test_a_camera_fault_acts_only_from_its_start_for_its_duration():
+    """A frame exposed before the fault's start is not dropped, whichever order frames
+    come in. `bench loop`'s free-run frames (the camera's load while the control loop
+    was suspended) ran seconds ahead of the cable and started its frame drop there;
+    every frame after the resume until then counted as inside the drop, and the cell
+    stopped with `vision_lost` (cable seeds 5 and 11)."""
+    from sim_backend.disturbances import CameraFault, Trigger
+
+    drop = CameraFault("drop", Trigger(at_s=0.96), duration_s=0.066)
+    assert not drop.active(0.5)                # before its trigger
+    assert drop.active(10.0)                   # a frame far ahead starts it there
+    assert not drop.active(1.0)                # ... so one exposed earlier is not in it
+    assert drop.active(10.05) and not drop.active(10.07)

@@ -123,6 +123,22 @@ class VisionProcess:
         self._publish(-1e9, frame=-1.0)   # "on the new cable" for the control process
 
     # ---- per frame --------------------------------------------------------------
+    def _freerun_frame(self) -> None:
+        """While the control loop is suspended (`bench loop`'s C window): the frame
+        rendered and detected, as the camera's load, and nothing else — its time runs
+        on ahead of the cable's, so it must not start the cable's camera faults, reach
+        the estimator or count sightings. (Free-run frames once did all three: a
+        simulated frame drop due later in the cable was started at a free-run time
+        seconds ahead, and after the resume every frame until then was dropped — the
+        cell stopped with `vision_lost`, on 4 of 6 `bench loop` runs, cable seeds 5
+        and 11.)"""
+        if self.mode != "pipeline" or self.camera is None:
+            return
+        frame = self.camera.latest()
+        predicted, _ = self.est.predict(self.view.t)
+        self.detector.detect(frame.image, predicted=predicted,
+                             gripper_px=tuple(self._wv("gripper_px")))
+
     def _frame(self) -> None:
         from cellctl.vision.pipeline import predicted_with_seated
 
@@ -295,8 +311,7 @@ class VisionProcess:
                 if now >= self._next_free:
                     self._next_free = now + 1.0 / self.cfg.camera.fps
                     self.view.t += 1.0 / self.cfg.camera.fps   # a new frame of the same scene
-                    self._frame()
-                    self.pending.clear()
+                    self._freerun_frame()
             v = world.version()
             if v != self._wversion and world.read(self._wbuf):
                 self._wversion = v
