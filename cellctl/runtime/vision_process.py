@@ -131,9 +131,7 @@ class VisionProcess:
         simulated frame drop due later in the cable was started at a free-run time
         seconds ahead, and after the resume every frame until then was dropped — the
         cell stopped with `vision_lost`, on 4 of 6 `bench loop` runs, cable seeds 5
-        and 11.)"""
-        if self.mode != "pipeline" or self.camera is None:
-            return
+        and 11.) Called only with a camera, which only the pipeline has."""
         frame = self.camera.latest()
         predicted, _ = self.est.predict(self.view.t)
         self.detector.detect(frame.image, predicted=predicted,

@@ -937,10 +937,9 @@ class SteadySightings:
         self._at: list[tuple[float, float] | None] = [None] * n_wires
         self._count = [0] * n_wires
         self._frame = 0
-        # per wire: where (x, y) and on which frame its end was last seen covered, and
-        # how often it was seen there covered and clear since (`_cover_remembered`)
-        self._covered_at: list[tuple[float, float, int] | None] = [None] * n_wires
-        self._cover_tally = [_CoverTally() for _ in range(n_wires)]
+        # per wire: where and when its end was last seen covered, and how often it was
+        # seen there covered and clear since (`_cover_remembered`)
+        self._covered = [_CoveredEnd() for _ in range(n_wires)]
         # per wire: taken for seated by the controller, and whether its end has been
         # seen in its groove since (`unseen_in_groove`)
         self._seated = [False] * n_wires
@@ -951,8 +950,7 @@ class SteadySightings:
         """A new cable."""
         self._at = [None] * len(self._at)
         self._count = [0] * len(self._count)
-        self._covered_at = [None] * len(self._covered_at)
-        self._cover_tally = [_CoverTally() for _ in self._cover_tally]
+        self._covered = [_CoveredEnd() for _ in self._covered]
         self._seated = [False] * len(self._seated)
         self._seen_in_groove = [False] * len(self._seen_in_groove)
         self._seen_off_at = [None] * len(self._seen_off_at)
@@ -1039,15 +1037,12 @@ class SteadySightings:
         1.0, and the cell went home with it out)."""
         if not t.visible or t.at_gripper:
             return t
-        c = self._covered_at[i]
-        here = (c is not None and self._frame - c[2] <= self.COVER_MEMORY_FRAMES
-                and (t.x - c[0]) ** 2 + (t.y - c[1]) ** 2 <= self.radius2)
-        tally = self._cover_tally[i]
+        c = self._covered[i]
+        here = c.holds(t.x, t.y, self._frame - self.COVER_MEMORY_FRAMES, self.radius2)
         if t.covered:
-            self._covered_at[i] = (t.x, t.y, self._frame)
-            tally.seen_covered(again=here)
+            c.seen_covered(t.x, t.y, self._frame, again=here)
             return t
-        if seated is None or not seated[i] or not here or tally.seen_clear():
+        if seated is None or not seated[i] or not here or c.seen_clear():
             return t
         return dataclasses.replace(t, covered=True,
                                    confidence=min(t.confidence, COVERED_END_CONFIDENCE))
@@ -1106,15 +1101,25 @@ class SteadySightings:
 
 
 @dataclass
-class _CoverTally:
-    """How often a wire's end was seen at the place it was last seen covered: covered,
-    and clear (uncovered) since."""
+class _CoveredEnd:
+    """Where and on which frame a wire's end was last seen covered (frame None: never),
+    and how often it was seen at that place covered, and clear (uncovered) since."""
 
+    x: float = 0.0
+    y: float = 0.0
+    frame: int | None = None
     covered: int = 0
     clear: int = 0
 
-    def seen_covered(self, again: bool) -> None:
+    def holds(self, x: float, y: float, since_frame: int, radius2: float) -> bool:
+        """Whether (x, y) is within sqrt(radius2) of the place, seen covered on
+        `since_frame` or later."""
+        return (self.frame is not None and self.frame >= since_frame
+                and (x - self.x) ** 2 + (y - self.y) ** 2 <= radius2)
+
+    def seen_covered(self, x: float, y: float, frame: int, again: bool) -> None:
         """A covered sighting: at the same place (`again`), or at a new one."""
+        self.x, self.y, self.frame = x, y, frame
         self.covered, self.clear = (self.covered + 1, self.clear) if again else (1, 0)
 
     def seen_clear(self) -> bool:
