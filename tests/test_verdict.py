@@ -272,6 +272,21 @@ def test_a_wire_released_short_of_its_groove_and_never_seen_there_is_taken_again
     assert all(w["seated"] for w in s["seat_error"])
 
 
+def _green_out_then_seated_again(seed: int, out_event: str) -> None:
+    """Cable `seed` in the line's variety (`sim.scenes: varied`), in one process: done,
+    Green out once (`out_event`), grasped again and seated, every wire in its groove."""
+    from cellctl.config import load_config
+    from cellctl.simrun import run
+
+    cfg = load_config(None)
+    cfg = cfg.model_copy(update={"sim": cfg.sim.model_copy(update={"scenes": "varied"})})
+    s = run(cfg, "random", None, seed, vision="pipeline").summary
+    assert s["success"], s["fault"]
+    green = [e["kind"] for e in s["events"] if e["wire"] == "green"]
+    assert out_event in green and green.count("grasped") >= 2 and green[-1] == "seated"
+    assert all(w["seated"] for w in s["seat_error"])
+
+
 def test_a_wire_pulled_out_and_seen_in_the_open_is_not_kept_seated_by_its_cover():
     """Unseen cable 81334, varied scenes: seated Green is pulled out of its groove while
     Black is carried and lies 446 px from it, read there at 1.0 on six frames in seven
@@ -279,16 +294,28 @@ def test_a_wire_pulled_out_and_seen_in_the_open_is_not_kept_seated_by_its_cover(
     so the sure sightings between were taken for it; Green stayed "seated" and the
     cable was done with it out. Now the sure sightings reach the estimator: Green is
     grasped again and seated."""
-    from cellctl.config import load_config
-    from cellctl.simrun import run
+    _green_out_then_seated_again(81334, "escaped")
 
-    cfg = load_config(None)
-    cfg = cfg.model_copy(update={"sim": cfg.sim.model_copy(update={"scenes": "varied"})})
-    s = run(cfg, "random", None, 81334, vision="pipeline").summary
-    assert s["success"], s["fault"]
-    green = [e["kind"] for e in s["events"] if e["wire"] == "green"]
-    assert "escaped" in green and green.count("grasped") >= 2 and green[-1] == "seated"
-    assert all(w["seated"] for w in s["seat_error"])
+
+def test_a_wire_pulled_out_of_the_jaws_beside_a_dark_fixture_is_seen_left_behind():
+    """Unseen cable 81531, varied scenes: Green is pulled out of the jaws and lies with
+    its end at the dark fixture's edge. The blend of its lower edge with the fixture
+    falls in black's band and ran along its end, and its tin lay ahead of it, joined to
+    it in the wires' union: the end was read covered (0.3) on every whole-frame look,
+    so the jaws were not seen to have left Green behind, the valve opened at its
+    groove, and the cable was done with Green out. Now the end is seen sure where it
+    lies: Green is grasped again and seated."""
+    _green_out_then_seated_again(81531, "lost_grip")
+
+
+def test_a_wire_thrown_onto_the_dark_fixture_is_seen_there():
+    """Unseen cable 81448, varied scenes: Green springs out of its groove as it is
+    released and comes to rest on the dark fixture. Its tin, as wide as the wire under
+    the blur, was taken for insulation (the tip read 8 px beyond the insulation's end,
+    0.15), and its shadow wrapped round its end for a wire lying over it (covered): never
+    sure, Green stayed "seated" and the cable was done with it out. Now Green is seen
+    out, grasped again and seated."""
+    _green_out_then_seated_again(81448, "escaped")
 
 
 def test_a_wire_called_out_at_home_is_grasped_where_it_lies(monkeypatch):

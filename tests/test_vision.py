@@ -379,6 +379,78 @@ def test_two_ends_at_one_place_are_both_covered_ends():
     assert not tips[3].covered and tips[3].confidence == 0.5
 
 
+def _bar(shape, x0, x1, y0, y1) -> np.ndarray:
+    m = np.zeros(shape, np.uint8)
+    m[y0:y1, x0:x1] = 255
+    return m
+
+
+def _synthetic_end(r: float = 5.0):
+    """A wire of radius r along +x, its insulation ending at x = 40 (binned px): its
+    mask, and the end's Cap as the tip step gives it on a plain image of it."""
+    import cv2
+
+    from cellctl.vision.tip import insulation_end
+
+    own = _bar((60, 80), 0, 40, 25, 35)
+    img = np.full((60, 80, 3), 40, np.uint8)
+    img[own > 0] = (40, 160, 40)
+    img = cv2.GaussianBlur(img, (3, 3), 0.8)
+    ys, xs = np.nonzero(own)
+    return own, insulation_end(xs, ys, 39.0, 30.0, 1.0, 0.0, r, img)
+
+
+def test_a_wires_own_shadow_round_its_end_is_not_a_cover():
+    """A piece of another colour's mask lying all round the wire's outline, seen whole,
+    is its shadow or its edge's blend with the fixture (unseen cable 81448: Green on
+    the dark fixture, its shadow wrapped round its end); cut by the mask's border (a
+    tracking window's) it may be another wire that runs on beyond, laid along it
+    (unseen cable 77184); and a wire that crosses the end runs on away from it."""
+    import cv2
+
+    from cellctl.vision.occlusion import under_another_wire
+
+    r = 5.0
+    own, cap = _synthetic_end(r)
+    ring = cv2.dilate(own, np.ones((9, 9), np.uint8))
+    ring[:, :6] = 0                                      # seen whole: off the border
+    ring[own > 0] = 0
+    ring[:31] = 0                                        # the lower side and round the end
+    assert not under_another_wire(ring, own, cap, r)
+    cut = ring.copy()
+    cut[36:, 6:] = 0
+    cut[31:36, 6:] = ring[31:36, 6:]
+    cut[31:36, 0:6] = 255                                # the same, run on to the border
+    assert under_another_wire(cut, own, cap, r)
+    across = np.zeros_like(own)                          # a wire over the end at a slant
+    for y in range(8, 52):
+        x = round(28 + 0.5 * y)
+        across[y, x - 5:x + 5] = 255
+    across[own > 0] = 0
+    assert under_another_wire(across, own, cap, r)
+
+
+def test_a_tip_is_read_on_the_insulation_not_beyond_its_bare_conductor():
+    """A flat cut with a bare conductor as wide as most of the wire under the blur,
+    lighter than the insulation and than what lies beyond (tin on Green, on the dark
+    fixture: unseen cable 81448): the tip is where the insulation ends, and sure.
+    Read where the tin ended, it was 8 px beyond the insulation's end at 0.15."""
+    import cv2
+
+    from cellctl.vision.tip import insulation_end
+
+    r = 5.0
+    own = _bar((60, 80), 0, 40, 25, 35)
+    img = np.full((60, 80, 3), 35, np.uint8)
+    img[own > 0] = (40, 160, 40)
+    img[26:34, 40:44] = (200, 205, 205)      # the tin: 0.8 of the wire's width, 0.8 r long
+    img = cv2.GaussianBlur(img, (0, 0), 1.2)
+    ys, xs = np.nonzero(own)
+    cap = insulation_end(xs, ys, 39.0, 30.0, 1.0, 0.0, r, img)
+    assert abs(cap.tx - 40.0) < 1.5, cap.tx
+    assert cap.fill > 0.8
+
+
 def test_a_hidden_wire_is_not_visible_rather_than_guessed(cfg):
     recipe = cfg.load_recipe()
     layout = build("random", cfg, recipe, 2).layout

@@ -147,6 +147,27 @@ def test_an_end_read_turned_from_its_heading_is_unsure(cfg):
     assert off_px <= 5.0 or t.confidence < cfg.vision.min_confidence, (off_px, t.confidence)
 
 
+def test_an_end_where_a_wire_leaves_the_picture_is_not_a_sure_tip(cfg):
+    """Bench vision cable 13036 (unseen, its first lighting): Red's path from the
+    sheath bridged along Black, laid over it, to a neighbouring cable's wire entering
+    the view, and Red's end was read where that wire leaves the picture, 722 px from
+    Red's tip, at 0.53. An end at the image's border is where a wire leaves the view,
+    not a tip seen; no tip is sure there."""
+    from cellctl.bench.vision import _frames
+
+    _seed, cable_cfg, recipe, f, _k, _style = next(
+        fr for fr in _frames(cfg, 1, 13036, varied=True) if fr[4] == 0)
+    det = WireDetector.from_config(cable_cfg, recipe, colors=ColorTable.from_recipe(recipe))
+    h, w = f.image.shape[:2]
+    tips = det.detect(f.image)
+    for t, (u, v) in zip(tips, f.truth.tips_px, strict=True):
+        if t.visible and t.confidence >= cfg.vision.min_confidence:
+            assert math.hypot(t.x - u, t.y - v) <= 5.0, t
+    red = tips[recipe.colors.index("red")]
+    near_edge = min(red.x, red.y, w - 1 - red.x, h - 1 - red.y) < det.wire_width_px
+    assert not near_edge or red.confidence < cfg.vision.min_confidence, red
+
+
 def test_a_white_wire_with_a_clipped_channel_is_still_white(cfg):
     """Bench vision cable 1000 in its bluish, brighter lighting (index 4): the white
     wire's green and red channels clip while the table's do not, the normalisation

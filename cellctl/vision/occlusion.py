@@ -11,7 +11,10 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
+import cv2
 import numpy as np
+
+from cellctl.vision.wire_end import disk
 
 if TYPE_CHECKING:
     from cellctl.vision.tip import Cap
@@ -21,6 +24,11 @@ COVERED_END_CONFIDENCE = 0.3
 # covering tube's dark rim and shading (a radius and more) fall outside every colour's
 # band and only its body beyond shows in its own
 PROBE_STEPS = (1.0, 2.5, 4.0, 6.0, 8.0, 10.0, 12.0, 14.0)
+# a piece of another colour's mask with no more than OUTLINE_AWAY_R2 radii squared of
+# its pixels beyond OUTLINE_R radii of the wire's own mask runs along its outline (a
+# wire lying over the end has a wire's width times its length beyond)
+OUTLINE_R = 1.5
+OUTLINE_AWAY_R2 = 2.0
 
 
 def end_covered(others: np.ndarray, own: np.ndarray, tx: float, ty: float, ux: float,
@@ -67,9 +75,41 @@ def under_another_wire(others: np.ndarray, own: np.ndarray, end: Cap, r: float) 
     far edge 42 px from its groove at 0.73, called it out; the jaws shut on nothing
     there, carried "it" to its groove and home, again and again until
     `reseat_limit`)."""
+    if not _touched_by_another(others, own, end, r):
+        return False
+    return _touched_by_another(_without_own_outline(others, own, r), own, end, r)
+
+
+def _touched_by_another(others: np.ndarray, own: np.ndarray, end: Cap, r: float) -> bool:
     return (end_covered(others, own, end.tx, end.ty, end.ux, end.uy, r)
             or end_flanked(others, own, end.band_xs, end.band_ys, r)
             or end_flanked(others, own, end.tail_xs, end.tail_ys, r))
+
+
+def _without_own_outline(others: np.ndarray, own: np.ndarray, r: float) -> np.ndarray:
+    """`others` less the pieces that lie all along the wire's own outline, within
+    OUTLINE_R radii of its mask but for a few pixels: the wire's soft shadow, or the
+    blend of its edge with a dark fixture, in black's band. Another wire lying over
+    the end runs on away from it. (Unseen cable 81448: Green thrown out of its groove
+    onto the dark fixture, its shadow wrapped round its end read as a wire over it;
+    81531: Green pulled out of the jaws to the fixture's edge, the blend along its
+    side joined to a groove's rim. Covered on every frame, never sure, each cable was
+    called done with Green out.) Only a piece seen whole counts. Computed only for an
+    end found touched: one labelling of the mask."""
+    near = cv2.dilate(own, disk(OUTLINE_R * r)) > 0
+    n, labels = cv2.connectedComponents(cv2.bitwise_and(others, cv2.bitwise_not(own)),
+                                        connectivity=8)
+    away = np.bincount(labels[~near], minlength=n)
+    along_outline = away <= OUTLINE_AWAY_R2 * r * r
+    # a piece cut by the mask's border (a tracking window's) may run on away beyond it:
+    # seated Black laid over Green's end at a shallow slant lies along Green's outline
+    # across a whole window (unseen cable 77184)
+    border = np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]])
+    along_outline[border] = False
+    along_outline[0] = False
+    if not along_outline.any():
+        return others
+    return np.where(along_outline[labels], 0, others).astype(others.dtype)
 
 
 def touches(xs, ys, gx: float, gy: float, radius: float) -> bool:

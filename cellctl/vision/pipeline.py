@@ -57,6 +57,7 @@ from cellctl.vision.wire_end import CELL, free_end, lying_wires, wire_evidence
 
 NEAR_GRIPPER_WIDTHS = 2.0       # wire widths beyond the gripper's silhouette
 NEAR_GRIPPER_CONFIDENCE = 0.3
+EDGE_OF_PICTURE_CONFIDENCE = 0.3   # an end at the image's border: the wire leaves the view
 OWN_SIGHTING_FRAMES = 3         # the detector's own sighting stands in for a prediction
 LOST_SEARCH_EVERY = 4           # frames between whole-frame searches for a wire not found
 # frames between whole-frame searches for a wire tracked to an end under another wire,
@@ -233,6 +234,7 @@ class WireDetector:
         if gripper_px is not None:
             self._doubt_near_gripper(tips, gripper_px, held)
         self._drop_roots(tips)
+        self._doubt_at_picture_edge(tips, image.shape)
         shared_ends_covered(tips, self.wire_width_px)
         if self.lens is not None:
             self._undistort(tips)
@@ -380,6 +382,19 @@ class WireDetector:
             if t.visible and not t.at_gripper and self._at_sheath(t.x, t.y):
                 tips[i] = WireTip(t.color, None, None, False, 0.0)
 
+    def _doubt_at_picture_edge(self, tips: list[WireTip], shape) -> None:
+        """An end within a wire's width of the image's border (raw pixels) is where the
+        wire leaves the picture, not its tip: at most EDGE_OF_PICTURE_CONFIDENCE.
+        (Unseen bench vision cable 13036: Red's path from the sheath bridged along
+        Black, laid over it, to a neighbouring cable's wire entering the view, and its
+        end was read where that wire left the picture, 722 px from Red's tip, at 0.53.)"""
+        h, w = shape[:2]
+        m = self.wire_width_px
+        for t in tips:
+            if t.visible and not t.at_gripper and (
+                    t.x < m or t.y < m or t.x > w - 1 - m or t.y > h - 1 - m):
+                t.confidence = min(t.confidence, EDGE_OF_PICTURE_CONFIDENCE)
+
     def _undistort(self, tips: list[WireTip]) -> None:
         """Tips and their directions from raw to pinhole pixels (a direction through
         a point a few wire widths along it)."""
@@ -467,10 +482,6 @@ class WireDetector:
         norm = np.ascontiguousarray(norm[y0:y1, x0:x1])
         g_box = None if g is None else np.asarray(g, float) - origin
         gripper = self._gripper_disk(union_raw.shape, g_box)
-        # what may lie over a wire's end, cleaned: its own colour beyond its evidence
-        # counts too (the wire runs on there: unseen cable 64346, Red's evidence cut
-        # short beside held White)
-        lying_cleaned = lying_wires(union_raw, self.r_bin)
         out = {}
         for i in todo:
             # what may lie over this wire: the other wires, the gripper
@@ -489,7 +500,7 @@ class WireDetector:
                 out[i] = WireTip(self.colors.wires[i].name, 2.0 * g[0] + 0.5,
                                  2.0 * g[1] + 0.5, True, 0.5, at_gripper=True)
                 continue
-            lying = lying_cleaned | self._lying_over(banded, i)
+            lying = self._lying_over_end(union_raw, mask, banded, i)
             tip = self._refine_end(i, mask, norm, ex, ey, back, g_box, others=lying,
                                    origin=origin)
             if tip.visible and self._at_sheath(tip.x, tip.y):
@@ -497,6 +508,18 @@ class WireDetector:
                                                   lying, origin)
             out[i] = tip
         return out
+
+    def _lying_over_end(self, union_raw: np.ndarray, mask: np.ndarray,
+                        banded: list[np.ndarray], i: int) -> np.ndarray:
+        """What may lie over the end of wire i (evidence `mask`), cleaned: every wire's
+        cleaned colour but this evidence — its own colour beyond it counts too (the
+        wire runs on there: unseen cable 64346, Red's evidence cut short beside held
+        White) — and the others' bands (_lying_over). The evidence is taken out before
+        the small pieces are: joined to it, the bare conductor beyond its end, in
+        white's band, was a piece big enough to lie over that end (unseen cable 81531:
+        Green, out of the jaws, read covered by its own tin on every look)."""
+        beyond = cv2.bitwise_and(union_raw, cv2.bitwise_not(mask))
+        return lying_wires(beyond, self.r_bin) | self._lying_over(banded, i)
 
     def _lying_over(self, banded: list[np.ndarray], i: int) -> np.ndarray:
         """What may lie over wire i's end: the other wires in their colours' bands as

@@ -370,6 +370,64 @@ def _insulation_between(image, f: np.ndarray, s: np.ndarray, s_from: float, s_to
     return not (span.any() and float(f[span].mean()) > 0.15)
 
 
+CONDUCTOR_OFF = 0.5   # a conductor's colour lies this far (of the contrast beyond) off
+                      # the insulation's, and as far off what lies beyond, and at least
+                      # a silhouette edge's contrast off both
+CONDUCTOR_SHORT_R = 2.0   # longer, the colour beyond the end (0.8-1.6 r on) is its own
+
+
+def _conductor_between(image, s_from: float, s_to: float, ux, uy, q0, r,
+                       c_in) -> bool:
+    """Whether what runs on from s_from, where the mask narrowed, to the crossing at
+    s_to is a bare conductor of a colour of its own: midway, across the middle of the
+    wire, the colour is as far from the insulation's as from what lies beyond the
+    crossing (unseen cable 81448: Green's flat cut on the dark fixture, its tin as wide
+    as a wire under the blur and lighter than both; the crossing was taken at the
+    tin's far end, 8 px beyond the insulation's, at 0.15 and covered — so, pulled out,
+    Green was never seen sure and the cable was called done). Only a short one: a
+    longer conductor is what the crossing's far side saw, and the crossing is onto it.
+    A shade of the insulation's colour is not one (bench vision cable 12003: Black on
+    the dark fixture, its mask run on past its end; taken for tin, the end was read
+    15 px off, sure)."""
+    if s_to - s_from > CONDUCTOR_SHORT_R * r:
+        return False
+    mid = 0.5 * (s_from + s_to)
+    q = q0 + np.linspace(-0.5 * r, 0.5 * r, 5)
+    c_mid = _median(_sample(image, mid * ux - q * uy, mid * uy + q * ux), axis=0)
+    s_out = s_to + np.linspace(0.8 * r, 1.2 * r, 3)
+    c_out = _median(_sample(image, s_out * ux - q0 * uy, s_out * uy + q0 * ux), axis=0)
+    off = max(CONDUCTOR_OFF * float(np.linalg.norm(c_out - c_in)), EDGE_CONTRAST)
+    return (float(np.linalg.norm(c_mid - c_in)) > off
+            and float(np.linalg.norm(c_mid - c_out)) > off)
+
+
+def _onto_conductor(profile: np.ndarray, s: np.ndarray, c_in: np.ndarray, s_from: float,
+                    s_to: float, r: float) -> tuple[float, float, np.ndarray] | None:
+    """The crossing from the insulation onto the bare conductor that runs from about
+    s_from to s_to (its colour taken over its middle), as _crossing gives it."""
+    on = (s >= s_from + 0.25 * r) & (s <= s_to - 0.25 * r)
+    if on.sum() < 2:
+        return None
+    return _crossing(profile, s, c_in, on, s_from - 0.5 * r)
+
+
+def _off_insulation(hit, profile, image, s, s_end: float, ux, uy, q0, r, c_in):
+    """A line's crossing `hit`, as the insulation's end: kept, moved back onto a bare
+    conductor, or None. A crossing well beyond where the mask narrowed (s_end) lies
+    past a bare conductor of another colour than the insulation (copper, or tin on a
+    coloured wire: the crossing onto it is the tip), or of about its colour (tinned
+    copper on white: the insulation ended at the narrowing, and the line shows no
+    tip). Over the insulation's own colour it is a mask narrowed by shading: black's,
+    beside its stripe."""
+    if hit[0] <= s_end + 0.6 * r:
+        return hit
+    if _conductor_between(image, s_end, hit[0], ux, uy, q0, r, c_in):
+        return _onto_conductor(profile, s, c_in, s_end, hit[0], r)
+    if _insulation_between(image, hit[2], s, s_end, hit[0], ux, uy, q0, r, c_in):
+        return hit
+    return None
+
+
 ONE_SIDE_R = 1.5      # the shortest narrowing (radii) taken for a side under a neighbour
 
 
@@ -456,23 +514,19 @@ def insulation_end(xs: np.ndarray, ys: np.ndarray, ex: float, ey: float, hint_x:
     # the centre line's crossing is the tip; where it shows none, the mean of the side
     # lines' stands in for it (an angled face crosses them symmetrically about the
     # tip; a round one a little short)
-    found = []
+    lines = []      # (the crossing, the line's profile) on each line that shows one
     for offsets in ((0.0,), (-r / 3.0, r / 3.0)):
         for dq in offsets:
             q = q0 + dq
             px, py = s * ux - q * uy, s * uy + q * ux
-            hit = _crossing(_sample(image, px, py), s, c_in, outside, s_end - 0.5 * r,
-                            PLATEAU_R * r)
+            profile = _sample(image, px, py)
+            hit = _crossing(profile, s, c_in, outside, s_end - 0.5 * r, PLATEAU_R * r)
             if hit is not None:
-                found.append(hit)
-        if found:
+                lines.append((hit, profile))
+        if lines:
             break
-    # A crossing well beyond where the mask narrowed, over colour that is not quite the
-    # insulation's, is a bare conductor of about its colour (tinned copper on white):
-    # the insulation ended at the narrowing. (Over the insulation's own colour it is a
-    # mask narrowed by shading: black's, beside its stripe.)
-    found = [h for h in found if h[0] <= s_end + 0.6 * r
-             or _insulation_between(image, h[2], s, s_end, h[0], ux, uy, q0, r, c_in)]
+    found = [h for h in (_off_insulation(hit, profile, image, s, s_end, ux, uy, q0, r, c_in)
+                         for hit, profile in lines) if h is not None]
     if found:
         s_tip = float(np.mean([h[0] for h in found]))
         sharp = min(1.0, float(_median([h[1] for h in found])) / MIN_CONTRAST)

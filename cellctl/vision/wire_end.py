@@ -62,7 +62,7 @@ _K3 = np.ones((3, 3), np.uint8)
 _HALF_NEIGHBOURHOOD = ((1, 0), (-1, 1), (0, 1), (1, 1))
 
 
-def _disk(radius: float) -> np.ndarray:
+def disk(radius: float) -> np.ndarray:
     k = 2 * math.ceil(radius) + 1
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
 
@@ -89,16 +89,16 @@ def wire_evidence(m: np.ndarray, r: float, others: np.ndarray | None = None) -> 
 def _wire_evidence(m: np.ndarray, r: float, others: np.ndarray | None) -> np.ndarray:
     # a tube's specular stripe splits its colour's mask into two thin strips: closed
     # first, they are one wire-wide band again
-    m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, _disk(max(1.0, 0.45 * r)))
+    m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, disk(max(1.0, 0.45 * r)))
     dist = cv2.distanceTransform(m, cv2.DIST_L2, 3)
     wide = dist > 1.7 * r
     seeds = dist >= 0.35 * r
     if wide.any():
-        wide_area = cv2.dilate(wide.astype(np.uint8), _disk(1.7 * r + 1.0)).astype(bool)
+        wide_area = cv2.dilate(wide.astype(np.uint8), disk(1.7 * r + 1.0)).astype(bool)
         seeds &= ~wide_area
         m = np.where(wide_area, 0, m).astype(np.uint8)
     # the opening's second half: the wire's own edges and end grow back around the core
-    grown = cv2.dilate(seeds.astype(np.uint8), _disk(0.35 * r + 1.5))
+    grown = cv2.dilate(seeds.astype(np.uint8), disk(0.35 * r + 1.5))
     out = cv2.bitwise_and(m, m, mask=grown)
     if others is not None and others.any():
         thin = cv2.bitwise_and(m, cv2.bitwise_not(out))
